@@ -1,0 +1,359 @@
+"""Scenario configuration: dataclasses with the paper's defaults, read from TOML (stdlib tomllib).
+
+A scenario file holds only what differs from the defaults.  Every key is checked: an unknown key,
+a wrong type or a value out of range raises :class:`ConfigError` naming the file, the dotted key
+and what was expected.  Built-in scenarios live in ``mavdob/scenarios/*.toml``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .params import ControllerParams, Gains, VehicleParams
+
+SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
+AXES = ("x", "y", "z", "phi", "theta", "psi")
+OBSERVER_NAMES = ("none", "conventional", "proposed", "conventional-matched")
+
+
+class ConfigError(ValueError):
+    """A configuration value is missing, unknown, of the wrong type or out of range."""
+
+
+def _rng(lo=None, hi=None, choices=None, lo_open=False):
+    return {"lo": lo, "hi": hi, "choices": choices, "lo_open": lo_open}
+
+
+def _f(default, **limits):
+    return field(default=default, metadata=_rng(**limits))
+
+
+@dataclass(frozen=True)
+class SinusoidTerm:
+    """One term a*sin(2*pi*f*t + phase) of eq. (46)-(47)."""
+
+    amplitude: float = _f(0.0)
+    frequency_hz: float = _f(0.0, lo=0.0)
+    phase_rad: float = _f(0.0)
+
+
+def _terms(*pairs):
+    return tuple(SinusoidTerm(a, f) for a, f in pairs)
+
+
+# Eq. (46): sum over l = 1..5 of 2 sin(2 pi (10 l) t).  Eq. (47): sin(t) plus the sum of 2 sin(2 pi (5 l) t).
+PAPER_POSITION_TERMS = _terms(*((2.0, 10.0 * l) for l in range(1, 6)))
+PAPER_ATTITUDE_TERMS = (SinusoidTerm(1.0, 1.0 / (2.0 * math.pi)),) + _terms(
+    *((2.0, 5.0 * l) for l in range(1, 6))
+)
+
+
+@dataclass(frozen=True)
+class DisturbanceSpec:
+    """Periodic disturbances of eq. (46)-(47), per axis, applied where eq. (21) and (38)-(40) add them.
+
+    ``units = "acceleration"``: amplitudes are m/s^2 and rad/s^2, added directly to the linear and
+    angular accelerations as the equations write them.  ``units = "force"``: amplitudes are N and
+    N m, as Fig. 6-7 label them, divided by the true mass and inertia before they are added.
+    """
+
+    units: str = _f("acceleration", choices=("acceleration", "force"))
+    scale: float = _f(1.0, lo=0.0)
+    x: tuple[SinusoidTerm, ...] = PAPER_POSITION_TERMS
+    y: tuple[SinusoidTerm, ...] = PAPER_POSITION_TERMS
+    z: tuple[SinusoidTerm, ...] = PAPER_POSITION_TERMS
+    phi: tuple[SinusoidTerm, ...] = PAPER_ATTITUDE_TERMS
+    theta: tuple[SinusoidTerm, ...] = PAPER_ATTITUDE_TERMS
+    psi: tuple[SinusoidTerm, ...] = PAPER_ATTITUDE_TERMS
+
+    def harmonics_hz(self, axis: str) -> tuple[float, ...]:
+        """The distinct non-zero frequencies of one axis, sorted."""
+        return tuple(sorted({t.frequency_hz for t in getattr(self, axis) if t.frequency_hz > 0}))
+
+
+@dataclass(frozen=True)
+class NoiseSpec:
+    """White measurement noise (standard deviations per sample) and constant IMU biases."""
+
+    accel_std_m_s2: float = _f(0.05, lo=0.0)
+    accel_bias_m_s2: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    gyro_std_rad_s: float = _f(0.005, lo=0.0)
+    gyro_bias_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    attitude_std_rad: float = _f(0.002, lo=0.0)
+    position_std_m: float = _f(0.01, lo=0.0)
+    velocity_std_m_s: float = _f(0.02, lo=0.0)
+
+
+@dataclass(frozen=True)
+class UncertaintySpec:
+    """Parametric uncertainty: the controller's nominal value = factor * the true vehicle's value."""
+
+    mass_factor: float = _f(1.0, lo=0.1, hi=10.0)
+    inertia_factor: float = _f(1.0, lo=0.1, hi=10.0)
+
+
+@dataclass(frozen=True)
+class ReferenceSpec:
+    """Hover set point (NWU world, m) and initial state.  The vehicle starts at rest."""
+
+    setpoint_m: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    initial_position_m: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    initial_euler_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class Axes6:
+    """One positive number per axis (x, y, z, phi, theta, psi)."""
+
+    x: float = _f(1.0, lo=0.0, lo_open=True)
+    y: float = _f(1.0, lo=0.0, lo_open=True)
+    z: float = _f(1.0, lo=0.0, lo_open=True)
+    phi: float = _f(1.0, lo=0.0, lo_open=True)
+    theta: float = _f(1.0, lo=0.0, lo_open=True)
+    psi: float = _f(1.0, lo=0.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class HarmonicsSpec:
+    """Disturbance harmonics (Hz) each axis's band-pass bank is placed on; empty means no bank."""
+
+    x: tuple[float, ...] = ()
+    y: tuple[float, ...] = ()
+    z: tuple[float, ...] = ()
+    phi: tuple[float, ...] = ()
+    theta: tuple[float, ...] = ()
+    psi: tuple[float, ...] = ()
+
+
+@dataclass(frozen=True)
+class ObserverSpec:
+    """Q-filter parameters of the observers (see ``filters.py`` for the design rules).
+
+    conventional: Q = g/(s+g) with g = ``conventional_cutoff``.
+    proposed: eq. (18)-(19) with g = ``proposed_lpf``, g0 = ``proposed_g0`` and one band per
+    harmonic in ``proposed_harmonics_hz``; each band is centred on its harmonic and its width
+    is chosen so that Q is as close to 1 as possible there (``filters.design_bank``).
+    conventional-matched: Q = g/(s+g) with g equal to the proposed Q's high-frequency asymptote
+    (the same noise gain at high frequency), capped at ``matched_cutoff_max``.
+    """
+
+    conventional_cutoff: Axes6 = Axes6(5.0, 5.0, 30.0, 30.0, 30.0, 30.0)
+    proposed_lpf: Axes6 = Axes6(5.0, 5.0, 30.0, 30.0, 30.0, 30.0)
+    proposed_g0: Axes6 = Axes6(5.0, 5.0, 30.0, 30.0, 30.0, 30.0)
+    proposed_harmonics_hz: HarmonicsSpec = HarmonicsSpec()
+    matched_cutoff_max: Axes6 = Axes6(1e9, 1e9, 1e9, 1e9, 1e9, 1e9)
+    discretisation: str = _f("bilinear", choices=("bilinear", "zoh", "foh"))
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """Everything one run needs: what flies, what disturbs it, what measures it, what controls it."""
+
+    name: str = "default"
+    description: str = ""
+    duration_s: float = _f(40.0, lo=0.0, lo_open=True, hi=36000.0)
+    control_rate_hz: float = _f(1000.0, lo=10.0, hi=20000.0)
+    physics_substeps: int = _f(1, lo=1, hi=100)
+    settle_time_s: float = _f(5.0, lo=0.0)
+    seed: int = _f(1, lo=0)
+    vehicle: VehicleParams = VehicleParams()
+    uncertainty: UncertaintySpec = UncertaintySpec()
+    disturbance: DisturbanceSpec = DisturbanceSpec()
+    noise: NoiseSpec = NoiseSpec()
+    reference: ReferenceSpec = ReferenceSpec()
+    controller: ControllerParams = ControllerParams()
+    observers: ObserverSpec = ObserverSpec()
+
+    @property
+    def dt_s(self) -> float:
+        return 1.0 / self.control_rate_hz
+
+    @property
+    def steps(self) -> int:
+        return int(round(self.duration_s * self.control_rate_hz))
+
+    def nominal_vehicle(self) -> VehicleParams:
+        """The controller's model of the vehicle: true mass and inertia times the uncertainty factors."""
+        u = self.uncertainty
+        v = self.vehicle
+        return dataclasses.replace(
+            v,
+            mass_kg=v.mass_kg * u.mass_factor,
+            ixx_kg_m2=v.ixx_kg_m2 * u.inertia_factor,
+            iyy_kg_m2=v.iyy_kg_m2 * u.inertia_factor,
+            izz_kg_m2=v.izz_kg_m2 * u.inertia_factor,
+        )
+
+
+# Ranges of the vehicle and controller fields, which live in params.py without metadata.
+_EXTRA_LIMITS = {
+    ("VehicleParams", "mass_kg"): _rng(lo=0.0, lo_open=True),
+    ("VehicleParams", "ixx_kg_m2"): _rng(lo=0.0, lo_open=True),
+    ("VehicleParams", "iyy_kg_m2"): _rng(lo=0.0, lo_open=True),
+    ("VehicleParams", "izz_kg_m2"): _rng(lo=0.0, lo_open=True),
+    ("VehicleParams", "gravity_m_s2"): _rng(lo=0.0),
+    ("VehicleParams", "arm_length_m"): _rng(lo=0.0, lo_open=True),
+    ("VehicleParams", "thrust_factor_b"): _rng(lo=0.0, lo_open=True),
+    ("VehicleParams", "drag_factor_d"): _rng(lo=0.0, lo_open=True),
+    ("VehicleParams", "rotor_inertia_jt"): _rng(lo=0.0),
+    ("VehicleParams", "frame"): _rng(choices=("plus", "x")),
+    ("VehicleParams", "omega_min_rad_s"): _rng(lo=0.0),
+    ("VehicleParams", "omega_max_rad_s"): _rng(lo=0.0, lo_open=True),
+    ("VehicleParams", "motor_time_constant_s"): _rng(lo=0.0, lo_open=True),
+    ("ControllerParams", "command_filter_omega_rad_s"): _rng(lo=0.0, lo_open=True),
+    ("ControllerParams", "command_filter_zeta"): _rng(lo=0.0, lo_open=True),
+    ("ControllerParams", "max_tilt_rad"): _rng(lo=0.0, lo_open=True, hi=1.5),
+    ("ControllerParams", "mu_z_plus_g_min_m_s2"): _rng(lo=0.0, lo_open=True),
+}
+
+
+def _limits(cls, f) -> dict:
+    return f.metadata or _EXTRA_LIMITS.get((cls.__name__, f.name), {})
+
+
+def _describe(limits: dict, typ) -> str:
+    if limits.get("choices"):
+        return "one of " + ", ".join(repr(c) for c in limits["choices"])
+    lo, hi = limits.get("lo"), limits.get("hi")
+    name = getattr(typ, "__name__", str(typ))
+    if lo is None and hi is None:
+        return f"a {name}"
+    lo_s = "(-inf" if lo is None else ("(" if limits.get("lo_open") else "[") + f"{lo:g}"
+    hi_s = "inf)" if hi is None else f"{hi:g}]"
+    return f"a {name} in {lo_s}, {hi_s}"
+
+
+def _convert(value, typ, key: str, where: str, limits: dict):
+    """Check one TOML value against a dataclass field's type and limits."""
+    origin = typing.get_origin(typ)
+    if dataclasses.is_dataclass(typ):
+        if not isinstance(value, dict):
+            raise ConfigError(f"{where}: '{key}' must be a table")
+        return _build(typ, value, key, where)
+    if origin is tuple:
+        args = typing.get_args(typ)
+        if not isinstance(value, list):
+            raise ConfigError(f"{where}: '{key}' must be an array, got {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_convert(v, args[0], f"{key}[{i}]", where, {}) for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise ConfigError(f"{where}: '{key}' must be an array of {len(args)} numbers, got {value!r}")
+        return tuple(_convert(v, a, f"{key}[{i}]", where, {}) for i, (v, a) in enumerate(zip(value, args)))
+    expected = _describe(limits, typ)
+    if typ is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: '{key}' must be true or false, got {value!r}")
+        return value
+    if typ is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
+            raise ConfigError(f"{where}: '{key}' must be {expected}, got {value!r}")
+        value = float(value)
+    elif typ is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where}: '{key}' must be {expected}, got {value!r}")
+    elif typ is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: '{key}' must be {expected}, got {value!r}")
+    if limits.get("choices") and value not in limits["choices"]:
+        raise ConfigError(f"{where}: '{key}' must be {expected}, got {value!r}")
+    lo, hi = limits.get("lo"), limits.get("hi")
+    if lo is not None and (value < lo or (limits.get("lo_open") and value == lo)):
+        raise ConfigError(f"{where}: '{key}' must be {expected}, got {value!r}")
+    if hi is not None and value > hi:
+        raise ConfigError(f"{where}: '{key}' must be {expected}, got {value!r}")
+    return value
+
+
+def _build(cls, table: dict, prefix: str, where: str, base=None):
+    """Build dataclass ``cls`` from ``table``, starting from ``base`` (or the defaults)."""
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    base = base if base is not None else cls()
+    changes = {}
+    for key, value in table.items():
+        dotted = f"{prefix}.{key}" if prefix else key
+        if key not in fields:
+            raise ConfigError(f"{where}: unknown key '{dotted}' (allowed: {', '.join(fields)})")
+        typ = hints[key]
+        if dataclasses.is_dataclass(typ) and isinstance(value, dict):
+            changes[key] = _build(typ, value, dotted, where, getattr(base, key))
+        else:
+            changes[key] = _convert(value, typ, dotted, where, _limits(cls, fields[key]))
+    return dataclasses.replace(base, **changes)
+
+
+def scenario_from_dict(data: dict, where: str = "<dict>") -> Scenario:
+    """Build a Scenario from a parsed TOML document; ``where`` names it in errors."""
+    data = dict(data)
+    disturbance = data.get("disturbance")
+    if isinstance(disturbance, dict):
+        # Shorthands: 'position' and 'attitude' set the terms of all three axes of a group.
+        disturbance = dict(disturbance)
+        for group, axes in (("position", ("x", "y", "z")), ("attitude", ("phi", "theta", "psi"))):
+            if group in disturbance:
+                terms = disturbance.pop(group)
+                for axis in axes:
+                    disturbance.setdefault(axis, terms)
+        data["disturbance"] = disturbance
+    scenario = _build(Scenario, data, "", where)
+    v = scenario.vehicle
+    if v.omega_min_rad_s >= v.omega_max_rad_s:
+        raise ConfigError(f"{where}: 'vehicle.omega_min_rad_s' must be below 'vehicle.omega_max_rad_s'")
+    c = scenario.controller
+    if c.mu_z_plus_g_min_m_s2 >= c.mu_z_plus_g_max_m_s2:
+        raise ConfigError(
+            f"{where}: 'controller.mu_z_plus_g_min_m_s2' must be below 'controller.mu_z_plus_g_max_m_s2'"
+        )
+    return scenario
+
+
+def builtin_scenarios() -> list[str]:
+    return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """Load a built-in scenario by name (``paper``, ``realistic``) or a TOML file by path."""
+    path = Path(name_or_path)
+    if not path.suffix and not path.exists():
+        path = SCENARIO_DIR / f"{name_or_path}.toml"
+        if not path.exists():
+            raise ConfigError(
+                f"no scenario named '{name_or_path}' (built-in: {', '.join(builtin_scenarios())};"
+                " or give a path to a .toml file)"
+            )
+    try:
+        with open(path, "rb") as fh:
+            data = tomllib.load(fh)
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such scenario file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    data.setdefault("name", path.stem)
+    return scenario_from_dict(data, str(path))
+
+
+__all__ = [
+    "AXES",
+    "OBSERVER_NAMES",
+    "Axes6",
+    "ConfigError",
+    "ControllerParams",
+    "DisturbanceSpec",
+    "Gains",
+    "HarmonicsSpec",
+    "NoiseSpec",
+    "ObserverSpec",
+    "ReferenceSpec",
+    "Scenario",
+    "SinusoidTerm",
+    "UncertaintySpec",
+    "VehicleParams",
+    "builtin_scenarios",
+    "load_scenario",
+    "scenario_from_dict",
+]

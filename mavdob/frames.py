@@ -1,0 +1,79 @@
+"""Frames: the paper's Z-up world (North-West-Up) and FLU body, and MAVLink's NED world and FRD body.
+
+This is the one place where frames are converted; the simulator converts on the way out, the
+controller process on the way in, both through these functions.
+
+NWU -> NED and FLU -> FRD are both a rotation by pi about the x axis: (x, y, z) -> (x, -y, -z).
+With ZYX Euler angles R = Rz(psi) Ry(theta) Rx(phi), conjugating by Rx(pi) flips the sign of the
+pitch and the yaw angles and keeps the roll: (phi, theta, psi)_NED = (phi, -theta, -psi)_NWU.
+The same holds for body rates: (p, q, r)_FRD = (p, -q, -r)_FLU.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def flip_yz(v) -> np.ndarray:
+    """(x, y, z) -> (x, -y, -z): NWU <-> NED for world vectors, FLU <-> FRD for body vectors."""
+    v = np.asarray(v, dtype=float)
+    return v * np.array([1.0, -1.0, -1.0])
+
+
+def euler_nwu_to_ned(euler_rad) -> np.ndarray:
+    """ZYX Euler angles (phi, theta, psi) of FLU in NWU -> of FRD in NED.  Involution."""
+    phi, theta, psi = euler_rad
+    return np.array([phi, -theta, wrap_pi(-psi)])
+
+
+euler_ned_to_nwu = euler_nwu_to_ned
+
+
+def wrap_pi(angle_rad: float) -> float:
+    """Wrap an angle to [-pi, pi)."""
+    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def rotation_zyx(phi: float, theta: float, psi: float) -> np.ndarray:
+    """Body-to-world rotation R = Rz(psi) Ry(theta) Rx(phi).  Its third column is eq. (9)'s thrust
+    direction (with the sphi*cpsi of eq. (21) in the second row, see ERRATA.md)."""
+    cf, sf = math.cos(phi), math.sin(phi)
+    ct, st = math.cos(theta), math.sin(theta)
+    cp, sp = math.cos(psi), math.sin(psi)
+    return np.array(
+        [
+            [cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf],
+            [sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf],
+            [-st, ct * sf, ct * cf],
+        ]
+    )
+
+
+def quaternion_from_euler(phi: float, theta: float, psi: float) -> np.ndarray:
+    """Hamilton quaternion (w, x, y, z) of R = Rz(psi) Ry(theta) Rx(phi)."""
+    cf, sf = math.cos(phi / 2), math.sin(phi / 2)
+    ct, st = math.cos(theta / 2), math.sin(theta / 2)
+    cp, sp = math.cos(psi / 2), math.sin(psi / 2)
+    return np.array(
+        [
+            cf * ct * cp + sf * st * sp,
+            sf * ct * cp - cf * st * sp,
+            cf * st * cp + sf * ct * sp,
+            cf * ct * sp - sf * st * cp,
+        ]
+    )
+
+
+def euler_from_quaternion(q) -> np.ndarray:
+    """ZYX Euler angles (phi, theta, psi) of a unit quaternion (w, x, y, z)."""
+    w, x, y, z = (float(c) for c in q)
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if not n > 0.0 or not math.isfinite(n):
+        raise ValueError("quaternion of zero or non-finite norm")
+    w, x, y, z = w / n, x / n, y / n, z / n
+    phi = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    theta = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+    psi = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return np.array([phi, theta, psi])

@@ -1,0 +1,116 @@
+"""Parameters: Table I of the paper, and every constant the paper leaves out, in one place.
+
+Shared vocabulary: both the controller and the simulator read these dataclasses.  Each constant
+the paper does not give is named here with its source.  Units are SI throughout (m, kg, s, rad).
+
+Frames (see ``frames.py``): the paper's equations are written in a Z-up world frame.  We take it
+as North-West-Up (x north, y west, z up) with a Forward-Left-Up body frame, so that MAVLink's
+NED/FRD is the same pair of frames turned by pi about the x axis.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+# --- Constants the paper leaves out ------------------------------------------------------------
+# Bresciani, "Modelling, Identification and Control of a Quadrotor Helicopter", MSc thesis,
+# Lund University 2008 (the paper's ref. [23]), Table 3.1 / Sec. 3.6 identified values.
+BRESCIANI_THRUST_FACTOR_B = 3.13e-5  # N s^2: rotor thrust = b * omega^2
+BRESCIANI_DRAG_FACTOR_D = 7.5e-7  # N m s^2: rotor reaction torque = d * omega^2
+BRESCIANI_ROTOR_INERTIA_JT = 6.0e-5  # kg m^2: rotor + propeller inertia about its axis
+# A brushless outrunner with a 10-inch propeller settles its speed in a few tens of ms; 20 ms is
+# our choice (typical of published step identifications, e.g. RotorPy's default 15 ms).
+MOTOR_TIME_CONSTANT_S = 0.02
+# Rotor speed range of a flyable 1 kg vehicle with Bresciani's b: 4*b*450^2 = 25 N, a
+# thrust-to-weight ratio of 2.6, and an idle speed that keeps the motors spinning.  Our choice.
+REALISTIC_OMEGA_MIN_RAD_S = 100.0
+REALISTIC_OMEGA_MAX_RAD_S = 450.0
+# The paper evidently simulated without actuator limits (ERRATA.md); "unlimited" is modelled as a
+# speed no rotor reaches, so that the mixer's code path is the same.
+UNLIMITED_OMEGA_MAX_RAD_S = 1.0e4
+
+# Earth's field for the magnetometer (gauss, NED), about 50 deg N; and ISA sea-level atmosphere.
+EARTH_FIELD_NED_GAUSS = (0.21, 0.0, 0.43)
+ISA_SEA_LEVEL_PRESSURE_HPA = 1013.25
+ISA_SEA_LEVEL_TEMPERATURE_K = 288.15
+ISA_LAPSE_RATE_K_M = 0.0065
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """Rigid body and rotors.  Defaults: Table I of the paper plus the constants above."""
+
+    mass_kg: float = 1.0  # Table I
+    ixx_kg_m2: float = 0.1  # Table I
+    iyy_kg_m2: float = 0.1  # Table I
+    izz_kg_m2: float = 0.15  # Table I
+    gravity_m_s2: float = 9.8  # Table I
+    arm_length_m: float = 0.25  # Table I, l
+    thrust_factor_b: float = BRESCIANI_THRUST_FACTOR_B
+    drag_factor_d: float = BRESCIANI_DRAG_FACTOR_D
+    rotor_inertia_jt: float = BRESCIANI_ROTOR_INERTIA_JT
+    frame: str = "plus"  # "plus": the paper's eq. (10); "x": PX4 quad-X
+    omega_min_rad_s: float = 0.0
+    omega_max_rad_s: float = UNLIMITED_OMEGA_MAX_RAD_S
+    motor_lag: bool = False
+    motor_time_constant_s: float = MOTOR_TIME_CONSTANT_S
+
+    @property
+    def inertia_kg_m2(self) -> tuple[float, float, float]:
+        return (self.ixx_kg_m2, self.iyy_kg_m2, self.izz_kg_m2)
+
+    def hover_omega_rad_s(self) -> float:
+        """Rotor speed at which four rotors carry the weight: 4 b w^2 = m g."""
+        return (self.mass_kg * self.gravity_m_s2 / (4.0 * self.thrust_factor_b)) ** 0.5
+
+
+@dataclass(frozen=True)
+class Gains:
+    """PD gains of eq. (28)-(29) and (43)-(45): Table I."""
+
+    kp_x: float = 3.0
+    kd_x: float = 2.75
+    kp_y: float = 2.75
+    kd_y: float = 4.25
+    kp_z: float = 1.9
+    kd_z: float = 20.0
+    kp_phi: float = 2.55
+    kd_phi: float = 1.95
+    kp_theta: float = 7.55
+    kd_theta: float = 8.95
+    kp_psi: float = 10.25
+    kd_psi: float = 3.25
+
+    def kp_position(self) -> tuple[float, float, float]:
+        return (self.kp_x, self.kp_y, self.kp_z)
+
+    def kd_position(self) -> tuple[float, float, float]:
+        return (self.kd_x, self.kd_y, self.kd_z)
+
+    def kp_attitude(self) -> tuple[float, float, float]:
+        return (self.kp_phi, self.kp_theta, self.kp_psi)
+
+    def kd_attitude(self) -> tuple[float, float, float]:
+        return (self.kd_phi, self.kd_theta, self.kd_psi)
+
+
+@dataclass(frozen=True)
+class ControllerParams:
+    """Constants of the hierarchical controller that the paper does not give.
+
+    ``command_filter_*``: the desired angles of eq. (31)-(32) pass through a critically damped
+    second-order filter whose states supply phi_d, dphi_d/dt and d2phi_d/dt2 for eq. (43)-(44).
+    ERRATA.md: without these derivatives the x-theta and y-phi cascades are unstable with Table I
+    gains, since the attitude loops are as slow as the position loops.
+    ``mu_z_min/max``: bounds on mu_Z + g (m/s^2), so that eq. (30) cannot lose the sign of the
+    vertical thrust when the observer cancels a large downward disturbance (ERRATA.md).
+    ``max_tilt_rad``: bound on the arcsin arguments of eq. (31)-(32).
+    """
+
+    gains: Gains = field(default_factory=Gains)
+    command_filter_omega_rad_s: float = 40.0
+    command_filter_zeta: float = 1.0
+    mu_z_plus_g_min_m_s2: float = 2.0
+    mu_z_plus_g_max_m_s2: float = 30.0
+    max_tilt_rad: float = 0.6
+    yaw_setpoint_rad: float = 0.0
