@@ -202,7 +202,7 @@ _EXTRA_LIMITS = {
     ("VehicleParams", "drag_factor_d"): _rng(lo=0.0, lo_open=True),
     ("VehicleParams", "rotor_inertia_jt"): _rng(lo=0.0),
     ("VehicleParams", "frame"): _rng(choices=("plus", "x")),
-    ("VehicleParams", "omega_min_rad_s"): _rng(lo=0.0),
+    ("VehicleParams", "omega_min_rad_s"): _rng(lo=-1.0e5),
     ("VehicleParams", "omega_max_rad_s"): _rng(lo=0.0, lo_open=True),
     ("VehicleParams", "motor_time_constant_s"): _rng(lo=0.0, lo_open=True),
     ("ControllerParams", "command_filter_omega_rad_s"): _rng(lo=0.0, lo_open=True),

@@ -25,8 +25,9 @@ MOTOR_TIME_CONSTANT_S = 0.02
 # thrust-to-weight ratio of 2.6, and an idle speed that keeps the motors spinning.  Our choice.
 REALISTIC_OMEGA_MIN_RAD_S = 100.0
 REALISTIC_OMEGA_MAX_RAD_S = 450.0
-# The paper evidently simulated without actuator limits (ERRATA.md); "unlimited" is modelled as a
-# speed no rotor reaches, so that the mixer's code path is the same.
+# The paper evidently simulated without actuator limits (ERRATA.md): U1..U4 of any size and sign.
+# "Unlimited" is modelled as reversible rotors (thrust b w |w|) with a speed range no demand
+# reaches, so that the mixer's and the model's code paths stay the same.
 UNLIMITED_OMEGA_MAX_RAD_S = 1.0e4
 
 # Earth's field for the magnetometer (gauss, NED), about 50 deg N; and ISA sea-level atmosphere.
@@ -50,7 +51,7 @@ class VehicleParams:
     drag_factor_d: float = BRESCIANI_DRAG_FACTOR_D
     rotor_inertia_jt: float = BRESCIANI_ROTOR_INERTIA_JT
     frame: str = "plus"  # "plus": the paper's eq. (10); "x": PX4 quad-X
-    omega_min_rad_s: float = 0.0
+    omega_min_rad_s: float = -UNLIMITED_OMEGA_MAX_RAD_S  # < 0: reversible rotors, b w |w|
     omega_max_rad_s: float = UNLIMITED_OMEGA_MAX_RAD_S
     motor_lag: bool = False
     motor_time_constant_s: float = MOTOR_TIME_CONSTANT_S

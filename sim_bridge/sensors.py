@@ -1,0 +1,81 @@
+"""Sensors: what the observers need, measured from the simulated state, never copied from it.
+
+- accelerometer: specific force in the FLU body, f = R^T (a - g_vec) with g_vec = (0, 0, -g),
+  so a vehicle at rest reads +g on body z (FRD: -g); white noise plus a constant bias;
+- gyro: body rates (p, q, r) plus white noise and bias;
+- attitude: ZYX Euler angles plus white noise (what an attitude estimator would deliver);
+- position and velocity (NWU) plus white noise.
+Every draw comes from the numpy Generator passed in.
+Also the extra fields of HIL_SENSOR: magnetometer (gauss), barometer (hPa), temperature.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from mavdob.config import NoiseSpec
+from mavdob.frames import flip_yz, rotation_zyx
+from mavdob.params import (
+    EARTH_FIELD_NED_GAUSS,
+    ISA_LAPSE_RATE_K_M,
+    ISA_SEA_LEVEL_PRESSURE_HPA,
+    ISA_SEA_LEVEL_TEMPERATURE_K,
+)
+from mavdob.signals import Measurement
+
+
+class SensorModel:
+    def __init__(self, noise: NoiseSpec, gravity_m_s2: float, rng: np.random.Generator):
+        self.noise = noise
+        self.g = gravity_m_s2
+        self.rng = rng
+        self.accel_bias = np.array(noise.accel_bias_m_s2, dtype=float)
+        self.gyro_bias = np.array(noise.gyro_bias_rad_s, dtype=float)
+        # One draw of 15 normals per sample keeps the random stream's layout fixed.
+        self.std = np.repeat(
+            [noise.accel_std_m_s2, noise.gyro_std_rad_s, noise.attitude_std_rad, noise.position_std_m, noise.velocity_std_m_s],
+            3,
+        )
+
+    def measure(self, t_s: float, state: np.ndarray, accel_world_m_s2: np.ndarray) -> Measurement:
+        """Measurement at time t of the state (see model.py) moving with acceleration a (NWU)."""
+        euler = state[6:9]
+        R = rotation_zyx(*euler)
+        f_body = R.T @ (accel_world_m_s2 + np.array([0.0, 0.0, self.g]))
+        n = self.rng.standard_normal(15) * self.std
+        return Measurement(
+            time_s=t_s,
+            specific_force_body_m_s2=f_body + self.accel_bias + n[0:3],
+            omega_body_rad_s=state[9:12] + self.gyro_bias + n[3:6],
+            euler_rad=euler + n[6:9],
+            pos_world_m=state[0:3] + n[9:12],
+            vel_world_m_s=state[3:6] + n[12:15],
+        )
+
+
+def magnetometer_frd_gauss(euler_ned_rad) -> np.ndarray:
+    """Earth's field (EARTH_FIELD_NED_GAUSS) seen in the FRD body of a vehicle with NED Euler angles."""
+    R = rotation_zyx(*euler_ned_rad)  # FRD -> NED, same ZYX convention
+    return R.T @ np.array(EARTH_FIELD_NED_GAUSS)
+
+
+def isa_pressure_hpa(altitude_m: float) -> float:
+    """International Standard Atmosphere pressure (hPa) at a geometric altitude (troposphere)."""
+    t = ISA_SEA_LEVEL_TEMPERATURE_K - ISA_LAPSE_RATE_K_M * altitude_m
+    return ISA_SEA_LEVEL_PRESSURE_HPA * (t / ISA_SEA_LEVEL_TEMPERATURE_K) ** 5.25588
+
+
+def isa_temperature_c(altitude_m: float) -> float:
+    return ISA_SEA_LEVEL_TEMPERATURE_K - ISA_LAPSE_RATE_K_M * altitude_m - 273.15
+
+
+def pressure_altitude_m(pressure_hpa: float) -> float:
+    """Inverse of ``isa_pressure_hpa``."""
+    return ISA_SEA_LEVEL_TEMPERATURE_K / ISA_LAPSE_RATE_K_M * (
+        1.0 - (pressure_hpa / ISA_SEA_LEVEL_PRESSURE_HPA) ** (1.0 / 5.25588)
+    )
+
+
+__all__ = ["SensorModel", "magnetometer_frd_gauss", "isa_pressure_hpa", "isa_temperature_c", "pressure_altitude_m", "flip_yz", "math"]
