@@ -1,0 +1,51 @@
+"""mavdob.frames: NWU/FLU <-> NED/FRD, both ways."""
+
+import numpy as np
+import pytest
+
+from mavdob.frames import (
+    euler_from_quaternion,
+    euler_ned_to_nwu,
+    euler_nwu_to_ned,
+    flip_yz,
+    quaternion_from_euler,
+    rotation_zyx,
+)
+
+FLIP = np.diag([1.0, -1.0, -1.0])  # Rx(pi)
+
+
+@pytest.mark.parametrize("euler", [(0.1, -0.2, 0.3), (-0.5, 0.4, 2.9), (0.0, 0.0, -3.0)])
+def test_euler_conversion_is_the_rotation_conjugated_by_rx_pi(euler):
+    R_nwu = rotation_zyx(*euler)
+    R_ned = rotation_zyx(*euler_nwu_to_ned(euler))
+    assert np.allclose(R_ned, FLIP @ R_nwu @ FLIP)
+    assert np.allclose(euler_ned_to_nwu(euler_nwu_to_ned(euler)), euler)
+
+
+def test_vectors_round_trip_and_gravity_points_down_in_ned():
+    v = np.array([1.0, 2.0, 3.0])
+    assert np.allclose(flip_yz(flip_yz(v)), v)
+    assert flip_yz([0.0, 0.0, -9.8])[2] == pytest.approx(9.8)  # gravity: -z up is +z down
+
+
+def test_body_vector_maps_consistently_with_the_rotation():
+    euler = (0.2, 0.1, -0.7)
+    f_flu = np.array([0.3, -0.2, 9.5])
+    world_nwu = rotation_zyx(*euler) @ f_flu
+    world_ned = rotation_zyx(*euler_nwu_to_ned(euler)) @ flip_yz(f_flu)
+    assert np.allclose(flip_yz(world_nwu), world_ned)
+
+
+def test_heading_east_in_ned_is_yaw_minus_90_deg_in_nwu():
+    assert euler_ned_to_nwu((0.0, 0.0, np.pi / 2))[2] == pytest.approx(-np.pi / 2)
+
+
+@pytest.mark.parametrize("euler", [(0.1, -0.2, 0.3), (-1.0, 0.5, -2.0)])
+def test_quaternion_round_trip(euler):
+    assert np.allclose(euler_from_quaternion(quaternion_from_euler(*euler)), euler)
+
+
+def test_zero_quaternion_is_refused():
+    with pytest.raises(ValueError):
+        euler_from_quaternion((0.0, 0.0, 0.0, 0.0))
