@@ -131,18 +131,25 @@ def error_metrics(t_s: np.ndarray, error: np.ndarray, since_s: float = 0.0) -> d
     return out
 
 
-def summarize(result: RunResult, settle_time_s: float) -> dict:
-    """Table II entries of one run: whole-run metrics under the plain keys, settled ones with '_settled'."""
-    out: dict = {"status": "ok", "saturated_fraction": result.saturated_fraction}
-    if result.diverged_at_s is not None:
+def summarize_errors(t_s, error, saturated, settle_time_s: float, diverged_at_s: float | None = None) -> dict:
+    """Table II entries from an error series: whole-run metrics under the plain keys, settled ones
+    (t >= settle_time_s) under the same keys with '_settled'; a status instead when the run diverged."""
+    sat_fraction = float(np.mean(saturated)) if len(saturated) else 0.0
+    out: dict = {"status": "ok", "saturated_fraction": sat_fraction}
+    if diverged_at_s is not None:
         out["status"] = "diverged"
-        out["diverged_at_s"] = result.diverged_at_s
+        out["diverged_at_s"] = diverged_at_s
         return out
-    if result.saturated_fraction > SATURATED_FRACTION:
+    if sat_fraction > SATURATED_FRACTION:
         out["status"] = "saturated"
-    out.update(error_metrics(result.t_s, result.error))
-    out.update({f"{k}_settled": v for k, v in error_metrics(result.t_s, result.error, settle_time_s).items()})
+    out.update(error_metrics(t_s, error))
+    out.update({f"{k}_settled": v for k, v in error_metrics(t_s, error, settle_time_s).items()})
     return out
+
+
+def summarize(result: RunResult, settle_time_s: float) -> dict:
+    """Table II entries of one in-process run (see ``summarize_errors``)."""
+    return summarize_errors(result.t_s, result.error, result.saturated, settle_time_s, result.diverged_at_s)
 
 
 def table2(scenario: Scenario, observers, runner=run_inprocess) -> dict:
