@@ -15,6 +15,7 @@ COMMANDS = {
     "controller": "mavdob.cmd_controller",
     "fly": "mavdob.cmd_fly",
     "replay": "mavdob.cmd_replay",
+    "proxy": "mavdob.cmd_proxy",
 }
 
 
