@@ -42,8 +42,18 @@ class PeriodicDisturbance:
         self.summer = np.zeros((6, len(amp)))
         self.summer[index, np.arange(len(amp))] = 1.0
 
+        self._cache: dict[float, np.ndarray] = {}
+
     def __call__(self, t_s: float) -> np.ndarray:
-        """(F_X, F_Y, F_Z [m/s^2], tau_phi, tau_theta, tau_psi [rad/s^2]) at time t."""
-        if self.amp.size == 0:
-            return np.zeros(6)
-        return self.summer @ (self.amp * np.sin(self.omega * t_s + self.phase))
+        """(F_X, F_Y, F_Z [m/s^2], tau_phi, tau_theta, tau_psi [rad/s^2]) at time t.  Read-only array.
+
+        The simulator asks for the same instants several times (sensors, log, first RK4 stage),
+        so the last few values are kept."""
+        d = self._cache.get(t_s)
+        if d is None:
+            if len(self._cache) > 4:
+                self._cache.clear()
+            d = self.summer @ (self.amp * np.sin(self.omega * t_s + self.phase)) if self.amp.size else np.zeros(6)
+            d.flags.writeable = False
+            self._cache[t_s] = d
+        return d

@@ -45,6 +45,12 @@ class QuadrotorModel:
         self.rows = [tuple(float(c) for c in A[i]) for i in range(4)]
         self.spin = tuple(float(s) for s in spin_directions(vehicle))
         self.w_min, self.w_max = vehicle.omega_min_rad_s, vehicle.omega_max_rad_s
+        v = vehicle
+        self.inertial = (v.mass_kg, v.gravity_m_s2, v.ixx_kg_m2, v.iyy_kg_m2, v.izz_kg_m2, v.rotor_inertia_jt)
+        self.coriolis = ((v.iyy_kg_m2 - v.izz_kg_m2) / v.ixx_kg_m2, (v.izz_kg_m2 - v.ixx_kg_m2) / v.iyy_kg_m2,
+                         (v.ixx_kg_m2 - v.iyy_kg_m2) / v.izz_kg_m2)
+        self.motor_lag = v.motor_lag
+        self.motor_rate = 1.0 / v.motor_time_constant_s
 
     def hover_state(self, position_m=(0.0, 0.0, 0.0), euler_rad=(0.0, 0.0, 0.0)) -> np.ndarray:
         """At rest with every rotor at hover speed."""
@@ -72,12 +78,14 @@ class QuadrotorModel:
 
     def derivative(self, x, omega_cmd, d) -> list[float]:
         """dx/dt for state x (sequence of 16), rotor commands and disturbance accelerations d (6)."""
-        v = self.v
-        m, g = v.mass_kg, v.gravity_m_s2
-        Ixx, Iyy, Izz, JT = v.ixx_kg_m2, v.iyy_kg_m2, v.izz_kg_m2, v.rotor_inertia_jt
+        return self._rhs(x, self.generalized_forces(x[12:16]), omega_cmd, d)
+
+    def _rhs(self, x, forces, omega_cmd, d) -> list[float]:
+        """dx/dt with the generalized forces (U1, U2, U3, U4, Omega) of the rotors already known."""
+        m, g, Ixx, Iyy, Izz, JT = self.inertial
+        kp, kq, kr = self.coriolis
         phi, theta, psi, p, q, r = x[6], x[7], x[8], x[9], x[10], x[11]
-        w = x[12:16]
-        U1, U2, U3, U4, Om = self.generalized_forces(w)
+        U1, U2, U3, U4, Om = forces
         sf, cf = math.sin(phi), math.cos(phi)
         st, ct = math.sin(theta), math.cos(theta)
         sp, cp = math.sin(psi), math.cos(psi)
@@ -86,17 +94,18 @@ class QuadrotorModel:
         xdd = (sp * sf + cp * st * cf) * a + d[0]
         ydd = (-cp * sf + sp * st * cf) * a + d[1]
         zdd = -g + ct * cf * a + d[2]
-        # Eq. (38)-(40) with the gyroscopic term of eq. (7)
-        pd = (Iyy - Izz) / Ixx * q * r - JT * q * Om / Ixx + U2 / Ixx + d[3]
-        qd = (Izz - Ixx) / Iyy * p * r + JT * p * Om / Iyy + U3 / Iyy + d[4]
-        rd = (Ixx - Iyy) / Izz * p * q + U4 / Izz + d[5]
+        # Eq. (38)-(40) with the gyroscopic term of eq. (7); kp = (Iyy - Izz)/Ixx etc.
+        pd = kp * q * r - JT * q * Om / Ixx + U2 / Ixx + d[3]
+        qd = kq * p * r + JT * p * Om / Iyy + U3 / Iyy + d[4]
+        rd = kr * p * q + U4 / Izz + d[5]
         # Eq. (11)
         tt = st / ct
         phid = p + sf * tt * q + cf * tt * r
         thetad = cf * q - sf * r
         psid = (sf * q + cf * r) / ct
-        if v.motor_lag:
-            k = 1.0 / v.motor_time_constant_s
+        if self.motor_lag:
+            k = self.motor_rate
+            w = x[12:16]
             wd = [k * (c - wi) for c, wi in zip(omega_cmd, w)]
         else:
             wd = [0.0, 0.0, 0.0, 0.0]
@@ -105,16 +114,24 @@ class QuadrotorModel:
     def rk4_step(self, x: np.ndarray, omega_cmd, t_s: float, h_s: float, disturbance) -> np.ndarray:
         """Advance the state by h with the rotor commands held (zero-order hold) and d(t) from ``disturbance``."""
         cmd = self.clip_command(omega_cmd)
-        x0 = [float(c) for c in x]
-        if not self.v.motor_lag:
-            x0[12:16] = cmd
+        x0 = x.tolist()
         d0, dm, d1 = disturbance(t_s), disturbance(t_s + 0.5 * h_s), disturbance(t_s + h_s)
-        k1 = self.derivative(x0, cmd, d0)
+        if self.motor_lag:
+            rhs = self.derivative
+        else:
+            # Rotor speeds follow their commands at once: the forces are the same in all four stages.
+            x0[12:16] = cmd
+            forces = self.generalized_forces(cmd)
+
+            def rhs(x, c, d):
+                return self._rhs(x, forces, c, d)
+
+        k1 = rhs(x0, cmd, d0)
         x1 = [a + 0.5 * h_s * b for a, b in zip(x0, k1)]
-        k2 = self.derivative(x1, cmd, dm)
+        k2 = rhs(x1, cmd, dm)
         x2 = [a + 0.5 * h_s * b for a, b in zip(x0, k2)]
-        k3 = self.derivative(x2, cmd, dm)
+        k3 = rhs(x2, cmd, dm)
         x3 = [a + h_s * b for a, b in zip(x0, k3)]
-        k4 = self.derivative(x3, cmd, d1)
+        k4 = rhs(x3, cmd, d1)
         h6 = h_s / 6.0
         return np.array([a + h6 * (b1 + 2.0 * b2 + 2.0 * b3 + b4) for a, b1, b2, b3, b4 in zip(x0, k1, k2, k3, k4)])

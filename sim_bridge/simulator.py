@@ -7,6 +7,8 @@ control period divided by ``physics_substeps``.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from mavdob.config import Scenario
@@ -37,8 +39,7 @@ class Simulator:
 
     def acceleration_world(self) -> np.ndarray:
         """True linear acceleration now (NWU, m/s^2), with the rotors as they spin now."""
-        x = list(self.state)
-        return np.array(self.model.derivative(x, self.omega_cmd, self.disturbance(self.t_s))[3:6])
+        return np.array(self.model.derivative(self.state.tolist(), self.omega_cmd, self.disturbance(self.t_s))[3:6])
 
     def measure(self) -> Measurement:
         return self.sensors.measure(self.t_s, self.state, self.acceleration_world())
@@ -51,5 +52,5 @@ class Simulator:
         for i in range(self.substeps):
             self.state = self.model.rk4_step(self.state, self.omega_cmd, t0 + i * h, h, self.disturbance)
         self.step_count += 1
-        if not np.all(np.isfinite(self.state)):
+        if not all(map(math.isfinite, self.state)):
             raise FloatingPointError(f"simulation diverged at t = {self.t_s:.3f} s")
