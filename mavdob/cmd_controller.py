@@ -1,0 +1,143 @@
+"""``mavdob controller``: the controller core as a MAVLink HIL autopilot (see ``mavdob/node.py``)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+from pathlib import Path
+
+from .config import OBSERVER_NAMES, ConfigError, load_scenario
+
+HELP = "run the controller as a MAVLink HIL autopilot: HIL_SENSOR in, HIL_ACTUATOR_CONTROLS out"
+EXAMPLE = """examples:
+  # lockstep over UDP: the controller listens, the simulator speaks first
+  mavdob controller --connect udpin:127.0.0.1:14560 --scenario paper --observer proposed --record ctl.npz
+  mavdob-sim --connect udpout:127.0.0.1:14560 --scenario paper --duration 10 --record sim.npz
+
+  # PX4-style: the simulator listens on TCP, the controller connects and asks for HIL_STATE_QUATERNION
+  mavdob-sim --connect tcpin:127.0.0.1:4560 --scenario px4x --profile px4
+  mavdob controller --connect tcp:127.0.0.1:4560 --scenario px4x --state-source hil-state
+
+The two default --connect strings both listen (udpin:127.0.0.1:14560): one side must be given
+udpout: (or tcp:) so that it speaks first.  Speaking first, the controller sends armed HEARTBEATs
+at 1 Hz until data arrives.  It answers every HIL_SENSOR with exactly one HIL_ACTUATOR_CONTROLS
+echoing its time_usec.  It stops on SIGINT/SIGTERM, after --max-runtime, or when the simulator
+has been silent for --link-timeout seconds, writing --tlog, --json and --record on the way out.
+"""
+
+
+def _positive(text: str) -> float:
+    value = float(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return value
+
+
+def _home(text: str):
+    from .link import GeoPoint
+
+    if text == "first":
+        return text
+    try:
+        lat, lon, alt = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected LAT,LON,ALT_M or 'first', got {text!r}") from None
+    return GeoPoint(lat, lon, alt)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--connect", default="udpin:127.0.0.1:14560",
+                   help="pymavlink connection string; udpin:/tcpin: listen for a simulator that sends first, "
+                        "udpout:/tcp: speak first (default: udpin:127.0.0.1:14560)")
+    p.add_argument("--scenario", default="paper",
+                   help="built-in name (paper, realistic, px4x) or a TOML file: nominal vehicle, gains, observer "
+                        "spec and set point, as in-process runs use them (default: paper)")
+    p.add_argument("--observer", choices=OBSERVER_NAMES, default="proposed", help="disturbance observer (default: proposed)")
+    p.add_argument("--rate", type=_positive,
+                   help="control rate, Hz: discretise the filters for it at start-up; without it the period is "
+                        "the time_usec step of the first two HIL_SENSORs, and the first is answered with hover")
+    p.add_argument("--state-source", choices=("auto", "attitude", "hil-state"), default="auto",
+                   help="attitude/position from ATTITUDE + LOCAL_POSITION_NED, from HIL_STATE_QUATERNION, or auto: "
+                        "HIL_STATE_QUATERNION once it arrives, else the other two (default: auto); "
+                        "hil-state implies --request-hil-state")
+    p.add_argument("--request-hil-state", nargs="?", type=int, const=0, default=None, metavar="INTERVAL_US",
+                   help="ask for HIL_STATE_QUATERNION with MAV_CMD_SET_MESSAGE_INTERVAL (interval µs; "
+                        "default 0 = the simulator's default rate, every sample)")
+    p.add_argument("--home", type=_home,
+                   help="LAT,LON,ALT_M of the NWU origin for HIL_STATE_QUATERNION positions, or 'first': the first "
+                        "one is at the scenario's initial position (default: mavdob.link.DEFAULT_HOME, the simulator's)")
+    p.add_argument("--tlog", type=Path, help="write every message sent and received to this .tlog (wall-clock stamps)")
+    p.add_argument("--json", type=Path, help="write the summary counters here on exit")
+    p.add_argument("--record", type=Path, help="write per answered sample: t_usec, euler_d_nwu, f_hat, tau_hat, "
+                   "omega_cmd, core_updated, saturated (.npz)")
+    p.add_argument("--max-runtime", type=_positive, help="stop after this many seconds of wall time")
+    p.add_argument("--link-timeout", type=_positive, default=5.0,
+                   help="stop when nothing has come from the simulator for this many seconds after first contact (default: 5)")
+
+
+def run(args) -> int:
+    try:
+        scenario = load_scenario(args.scenario)
+    except ConfigError as exc:
+        print(f"mavdob controller: {exc}", file=sys.stderr)
+        return 2
+    from .link import DEFAULT_HOME
+    from .node import CONTROLLER_COMPONENT_ID, CONTROLLER_SYSTEM_ID, ControllerNode, open_link
+
+    if args.rate is not None and not 10.0 <= args.rate <= 20000.0:
+        print(f"mavdob controller: --rate must be in [10, 20000] Hz, got {args.rate:g}", file=sys.stderr)
+        return 2
+    try:
+        conn = open_link(args.connect, CONTROLLER_SYSTEM_ID, CONTROLLER_COMPONENT_ID)
+    except (OSError, ValueError) as exc:
+        print(f"mavdob controller: cannot open {args.connect}: {exc}", file=sys.stderr)
+        return 2
+    node = ControllerNode(
+        conn,
+        scenario,
+        args.observer,
+        rate_hz=args.rate,
+        state_source=args.state_source,
+        request_hil_state_us=args.request_hil_state,
+        home=args.home if args.home is not None else DEFAULT_HOME,
+    )
+
+    def _stop(signum, frame):
+        node.stop_requested = True
+
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+    writer = None
+    if args.tlog:
+        from .tlog import TlogWriter, record_connection
+
+        args.tlog.parent.mkdir(parents=True, exist_ok=True)
+        writer = TlogWriter(args.tlog)
+        record_connection(conn, writer)
+    try:
+        reason = node.run(max_runtime_s=args.max_runtime, link_timeout_s=args.link_timeout)
+    finally:
+        if writer is not None:
+            writer.close()
+        conn.close()
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(node.summary(), indent=2))
+    if args.record:
+        import numpy as np
+
+        args.record.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(args.record, **node.record_arrays())
+    # Outputs are written: from here on a late SIGTERM/SIGINT must not turn a clean exit into a
+    # kill (Python restores the default handlers while it shuts down, unless they are ignored).
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    c = node.counters
+    print(
+        f"mavdob controller: stopped ({reason}): {c.samples} samples, {c.replies} answers, {c.core_updates} core "
+        f"updates, {c.duplicates} re-sent samples, {c.hover_replies_no_rate + c.hover_replies_no_state} hover answers",
+        file=sys.stderr,
+    )
+    return 0

@@ -1,0 +1,535 @@
+"""The simulator process: Simulator behind a pymavlink connection, the way PX4's simulators talk.
+
+Per sample k (time_usec = TIME_ORIGIN_USEC + k * dt_us, dt_us = round(1e6 / rate) exactly):
+
+  1. m = sim.measure()                       (once per sample: the noise stream is the in-process one)
+  2. send, in this order: HEARTBEAT (1 Hz of sim time), HIL_GPS (10 Hz), HIL_STATE_QUATERNION
+     (only once requested), ATTITUDE and LOCAL_POSITION_NED (at their rates; not in the px4
+     profile), and HIL_SENSOR last: it is the controller's trigger;
+  3. lockstep: wait for the HIL_ACTUATOR_CONTROLS whose time_usec equals this HIL_SENSOR's; other
+     answers are counted as stale and ignored.  realtime: wait for the wall clock, applying the
+     newest answer received;
+  4. sim.step(omega) for one control period.
+
+This is ``experiment.run_inprocess`` with MAVLink in the middle: m = sim.measure(); cmd =
+core.update(m); sim.step(cmd.omega_rad_s).  The only differences are the wire's: float32 fields,
+and the integer units of HIL_STATE_QUATERNION / HIL_GPS.
+
+Time.  time_usec = 1 + k * dt_us: never 0, because 0 means "no time stamp" in MAVLink and PX4
+(which checks ``timestamp > 0``); the sample is taken at k * dt_us, 1 µs earlier.  The sim clock is
+``Simulator.t_s = k * dt``, with the scenario's rate set to 1e6 / dt_us so that both agree.
+
+Start-up.  A udpin:/tcpin: end cannot send before its peer is known, so the bridge first waits
+(up to ``start_timeout_s``) for the controller's first packet or connection.  Then it sends sample
+0 and, until the first answer, re-sends it every ``reply_timeout_s``, still within
+``start_timeout_s`` in all; without any answer by then it gives up (StartTimeout, exit code 3).
+After the first answer a lockstep wait longer than ``reply_timeout_s`` is reported, counted as a
+timeout, and the last command is held for that step; within that wait the sample is re-sent every
+``resend_interval_s``.  A lost HIL_SENSOR or answer then costs a re-send, not a change of the
+flight (the controller answers a repeated time_usec with the answer it gave); a lost ATTITUDE,
+LOCAL_POSITION_NED or HIL_STATE_QUATERNION is not recovered: the controller flies that sample on
+the state it has (its ``stale_state`` counter).  The realtime clock starts after that same handshake.
+
+What the messages carry.  HIL_SENSOR's accelerometer and gyro, ATTITUDE, LOCAL_POSITION_NED,
+HIL_STATE_QUATERNION and HIL_GPS carry the sensor model's Measurement (with its noise), so that the
+controller sees the same data whichever state source it reads.  (PX4's simulators send the noise-free
+truth in HIL_STATE_QUATERNION, for logging; ours is what the controller flies on, and the truth is
+in --record.)  The magnetometer, barometer, temperature and airspeed fields are noise-free
+functions of the true state (sensors.py has no noise model for them).
+
+Rotors.  controls[0..3] are rotors 1..4 in the airframe's order (airframe.py), c = omega / omega_max
+(link.omega_to_control).  A command without MAV_MODE_FLAG_SAFETY_ARMED stops the rotors: omega = 0.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+from mavdob import link
+from mavdob.config import Scenario
+from mavdob.frames import euler_nwu_to_ned, rotation_zyx
+from mavdob.node import LinkClosed, peer_known, poll
+
+from .sensors import isa_pressure_hpa, isa_temperature_c, magnetometer_frd_gauss, pressure_altitude_m
+from .simulator import Simulator
+
+SIM_SYSTEM_ID = 1
+SIM_COMPONENT_ID = 200  # the component id PX4's Gazebo bridge sends its HIL messages from
+TIME_ORIGIN_USEC = 1
+CLOCKS = ("lockstep", "realtime")
+PROFILES = ("default", "px4")
+ISA_GAS_CONSTANT_J_KG_K = 287.05
+DIVERGED_POSITION_M = 100.0  # as experiment.DIVERGED_POSITION_M: the vehicle has left hover for good
+DIVERGED_ANGLE_RAD = math.pi / 2
+
+D = link.DIALECT
+MSG_HEARTBEAT = D.MAVLINK_MSG_ID_HEARTBEAT
+MSG_ATTITUDE = D.MAVLINK_MSG_ID_ATTITUDE
+MSG_LOCAL_POSITION_NED = D.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+MSG_HIL_GPS = D.MAVLINK_MSG_ID_HIL_GPS
+MSG_HIL_STATE_QUATERNION = D.MAVLINK_MSG_ID_HIL_STATE_QUATERNION
+MSG_HIL_SENSOR = D.MAVLINK_MSG_ID_HIL_SENSOR
+
+
+class StartTimeout(RuntimeError):
+    """No controller answered within the start timeout."""
+
+
+@dataclass(frozen=True)
+class BridgeOptions:
+    """How the bridge runs (the CLI flags of ``mavdob-sim``).  Rates in Hz, times in s."""
+
+    clock: str = "lockstep"
+    rate_hz: float | None = None  # None: the scenario's control_rate_hz
+    attitude_rate_hz: float | None = None  # None: every sample
+    position_rate_hz: float | None = None
+    gps_rate_hz: float = 10.0
+    profile: str = "default"
+    reply_timeout_s: float = 1.0
+    start_timeout_s: float = 30.0
+    resend_interval_s: float = 0.2  # lockstep, after the first answer; 0 = never
+    home: link.GeoPoint = link.DEFAULT_HOME
+
+
+class Stream:
+    """A message sent every ``period`` samples, phase-locked to the sim clock (k % period == 0).
+
+    period None = off.  ``default`` is what MAV_CMD_SET_MESSAGE_INTERVAL's interval 0 restores.
+    """
+
+    def __init__(self, name: str, default_period: int | None, enabled: bool = True, available: bool = True):
+        self.name = name
+        self.default = default_period
+        self.period = default_period if enabled else None
+        self.available = available
+        self.sent = 0
+
+    def due(self, k: int) -> bool:
+        return self.available and self.period is not None and k % self.period == 0
+
+
+@dataclass
+class BridgeCounters:
+    """What the bridge did, for its --json summary."""
+
+    steps: int = 0
+    replies: int = 0  # answers to the current sample (lockstep: the ones that advanced the clock)
+    stale_replies: int = 0  # answers to another sample (lockstep: ignored)
+    late_commands: int = 0  # realtime: answers that arrived after their sample's period
+    timeouts: int = 0  # lockstep waits that gave up after reply_timeout_s
+    missed_deadlines: int = 0  # realtime: samples that started more than one period late
+    resends: int = 0  # samples sent again: sample 0 until a first answer, then any unanswered one
+    disarmed_steps: int = 0
+    commands: dict = field(default_factory=dict)  # COMMAND_LONG command id -> count
+    sent: dict = field(default_factory=dict)
+    received: dict = field(default_factory=dict)
+
+
+def period_steps(rate_hz: float | None, dt_us: int) -> int:
+    """Samples between two messages of a stream at ``rate_hz`` (None or above the sample rate: every sample)."""
+    if rate_hz is None or rate_hz <= 0:
+        return 1
+    return max(1, int(round(1e6 / rate_hz / dt_us)))
+
+
+class SimBridge:
+    """Simulator + MAVLink link.  ``run()`` flies ``scenario.steps`` samples and returns an exit code."""
+
+    def __init__(
+        self,
+        conn: Any,
+        scenario: Scenario,
+        seed: int,
+        options: BridgeOptions = BridgeOptions(),
+        log: Callable[[str], None] | None = None,
+    ):
+        if options.clock not in CLOCKS:
+            raise ValueError(f"clock must be one of {CLOCKS}")
+        if options.profile not in PROFILES:
+            raise ValueError(f"profile must be one of {PROFILES}")
+        self.conn = conn
+        self.options = options
+        self.log = log or (lambda text: print(f"mavdob-sim: {text}", file=sys.stderr))
+        rate = scenario.control_rate_hz if options.rate_hz is None else options.rate_hz
+        self.dt_us = int(round(1e6 / rate))
+        # The simulator's period is exactly dt_us, so that Simulator.t_s and time_usec agree.
+        self.scenario = dataclasses.replace(scenario, control_rate_hz=1e6 / self.dt_us, seed=seed)
+        self.seed = seed
+        self.sim = Simulator(self.scenario, np.random.default_rng(seed))
+        self.vehicle = self.scenario.vehicle
+        self.n_steps = self.scenario.steps
+        px4 = options.profile == "px4"
+        self.streams = {
+            MSG_HEARTBEAT: Stream("HEARTBEAT", period_steps(1.0, self.dt_us)),
+            MSG_HIL_GPS: Stream("HIL_GPS", period_steps(options.gps_rate_hz, self.dt_us)),
+            MSG_HIL_STATE_QUATERNION: Stream("HIL_STATE_QUATERNION", 1, enabled=False),
+            MSG_ATTITUDE: Stream("ATTITUDE", period_steps(options.attitude_rate_hz, self.dt_us), available=not px4),
+            MSG_LOCAL_POSITION_NED: Stream(
+                "LOCAL_POSITION_NED", period_steps(options.position_rate_hz, self.dt_us), available=not px4
+            ),
+        }
+        self.counters = BridgeCounters()
+        self.stop_requested = False
+        self.status = "not started"
+        self.wall_time_s = 0.0  # from start-up, including the wait for the controller
+        self.flight_time_s = 0.0  # from the first answer to the end: what steps_per_s is measured over
+        self.first_reply_wall: float | None = None
+        # The command held: the hover speeds the simulator starts with, until the first answer.
+        self.held = link.ActuatorCommand(time_usec=-1, omega_rad_s=self.sim.omega_cmd.copy(), armed=True, lockstep=False)
+        self.fresh: link.ActuatorCommand | None = None
+        self.current_usec = -1
+        self.first_reply = False
+        self.controller_lockstep_flag: bool | None = None
+        self.rows: dict[str, list] = {
+            k: [] for k in ("t_usec", "pos_nwu", "vel_nwu", "euler_nwu", "omega_rotor", "omega_applied", "cmd_t_usec", "armed")
+        }
+
+    # -- time ----------------------------------------------------------------------------------
+    def time_usec(self, k: int) -> int:
+        return TIME_ORIGIN_USEC + k * self.dt_us
+
+    # -- outgoing ------------------------------------------------------------------------------
+    def _send(self, msg) -> None:
+        self.conn.mav.send(msg)
+        kind = msg.get_type()
+        self.counters.sent[kind] = self.counters.sent.get(kind, 0) + 1
+
+    def _heartbeat(self):
+        # A simulator, not an autopilot: MAV_AUTOPILOT_INVALID, as non-flight-controller components say.
+        return D.MAVLink_heartbeat_message(D.MAV_TYPE_QUADROTOR, D.MAV_AUTOPILOT_INVALID, D.MAV_MODE_FLAG_HIL_ENABLED, 0, D.MAV_STATE_ACTIVE, 3)
+
+    def _sensor_extras(self) -> link.SensorExtras:
+        """Magnetometer, barometer, temperature, airspeed: noise-free, from the true state."""
+        state = self.sim.state
+        euler = state[6:9]
+        altitude = self.options.home.alt_m + state[2]  # NWU z is up
+        p_hpa = isa_pressure_hpa(altitude)
+        t_c = isa_temperature_c(altitude)
+        rho = p_hpa * 100.0 / (ISA_GAS_CONSTANT_J_KG_K * (t_c + 273.15))
+        u_forward = float((rotation_zyx(*euler).T @ state[3:6])[0])  # body x velocity, still air
+        return link.SensorExtras(
+            mag_frd_gauss=magnetometer_frd_gauss(euler_nwu_to_ned(euler)),
+            abs_pressure_hpa=p_hpa,
+            diff_pressure_hpa=0.5 * rho * u_forward * u_forward / 100.0,
+            pressure_alt_m=pressure_altitude_m(p_hpa),
+            temperature_c=t_c,
+            fields_updated=link.HIL_SENSOR_ALL,  # every field is computed afresh each sample
+        )
+
+    def sample_messages(self, k: int, m) -> list:
+        """The messages of sample k, in sending order: HIL_SENSOR last."""
+        t = self.time_usec(k)
+        home = self.options.home
+        out = []
+        s = self.streams
+        if s[MSG_HEARTBEAT].due(k):
+            out.append(self._heartbeat())
+        if s[MSG_HIL_GPS].due(k):
+            out.append(link.encode_hil_gps(t, m.pos_world_m, m.vel_world_m_s, home,
+                                           eph_m=max(self.scenario.noise.position_std_m, 0.01),
+                                           epv_m=max(self.scenario.noise.position_std_m, 0.01)))
+        if s[MSG_HIL_STATE_QUATERNION].due(k):
+            out.append(link.encode_hil_state_quaternion(t, m, home))
+        if s[MSG_ATTITUDE].due(k):
+            out.append(link.encode_attitude(t, m))
+        if s[MSG_LOCAL_POSITION_NED].due(k):
+            out.append(link.encode_local_position_ned(t, m))
+        out.append(link.encode_hil_sensor(t, m, self._sensor_extras()))
+        return out
+
+    # -- incoming ------------------------------------------------------------------------------
+    def handle(self, msg) -> None:
+        kind = msg.get_type()
+        c = self.counters
+        c.received[kind] = c.received.get(kind, 0) + 1
+        if kind == "HIL_ACTUATOR_CONTROLS":
+            self._on_actuators(msg)
+        elif kind == "COMMAND_LONG":
+            self._on_command(msg)
+
+    def _on_actuators(self, msg) -> None:
+        cmd = link.decode_actuator_controls(msg, self.vehicle)
+        self.controller_lockstep_flag = cmd.lockstep
+        c = self.counters
+        if cmd.time_usec == self.current_usec:
+            c.replies += 1
+            self.fresh = cmd
+            self.first_reply = True
+        else:
+            c.stale_replies += 1
+            if self.options.clock == "realtime" and cmd.time_usec < self.current_usec:
+                c.late_commands += 1
+        if self.options.clock == "realtime" and cmd.time_usec >= self.held.time_usec:
+            # realtime applies the newest command received; an answer to an older sample never
+            # replaces a newer one
+            self.held = cmd
+
+    def _on_command(self, msg) -> None:
+        c = self.counters
+        c.commands[str(msg.command)] = c.commands.get(str(msg.command), 0) + 1
+        if msg.target_system not in (0, SIM_SYSTEM_ID) or msg.target_component not in (0, SIM_COMPONENT_ID):
+            return
+        result = D.MAV_RESULT_UNSUPPORTED
+        if msg.command == D.MAV_CMD_SET_MESSAGE_INTERVAL:
+            result = self._set_interval(int(msg.param1), float(msg.param2))
+        self._send(D.MAVLink_command_ack_message(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
+
+    def _set_interval(self, msg_id: int, interval_us: float) -> int:
+        """MAV_CMD_SET_MESSAGE_INTERVAL: interval µs > 0, 0 = default rate (HIL_STATE_QUATERNION:
+        every sample), -1 = off.  Takes effect from the next sample.  HIL_SENSOR and HEARTBEAT are
+        not adjustable: HIL_SENSOR is the lockstep trigger of every sample."""
+        stream = self.streams.get(msg_id)
+        if msg_id in (MSG_HIL_SENSOR, MSG_HEARTBEAT):
+            return D.MAV_RESULT_DENIED
+        if stream is None or not stream.available:
+            return D.MAV_RESULT_UNSUPPORTED
+        if interval_us < 0:
+            stream.period = None
+        elif interval_us == 0:
+            stream.period = stream.default
+        else:
+            stream.period = max(1, int(round(interval_us / self.dt_us)))
+        self.log(f"{stream.name}: {'off' if stream.period is None else f'every {stream.period} sample(s)'}")
+        return D.MAV_RESULT_ACCEPTED
+
+    # -- the loop ------------------------------------------------------------------------------
+    def _wait_for_peer(self) -> None:
+        start = time.monotonic()
+        while not peer_known(self.conn):
+            if self.stop_requested:
+                return
+            if time.monotonic() - start > self.options.start_timeout_s:
+                raise StartTimeout(f"no controller contacted {self.conn.address} within {self.options.start_timeout_s:g} s")
+            for msg in poll(self.conn, 0.1):
+                self.handle(msg)
+
+    def _wait_first_reply(self, bundle: list, start: float) -> None:
+        """Sample 0 until a first answer: re-sent every reply_timeout_s, within start_timeout_s."""
+        last_send = time.monotonic()
+        while self.fresh is None and not self.stop_requested:
+            now = time.monotonic()
+            if now - start > self.options.start_timeout_s:
+                raise StartTimeout(f"no HIL_ACTUATOR_CONTROLS within {self.options.start_timeout_s:g} s")
+            if now - last_send >= self.options.reply_timeout_s:
+                for msg in bundle:
+                    self._send(msg)
+                self.counters.resends += 1
+                last_send = now
+            wait = min(self.options.reply_timeout_s - (now - last_send), 0.1)
+            for msg in poll(self.conn, wait):
+                self.handle(msg)
+                if self.fresh is not None:
+                    break
+
+    def _wait_lockstep(self, bundle: list) -> None:
+        """Wait for the answer to the current sample, up to reply_timeout_s.
+
+        Every resend_interval_s without an answer the sample is sent again: a HIL_SENSOR or an
+        answer lost on the way is recovered without changing the flight, since the controller
+        answers a repeated time_usec with the command it already sent for it."""
+        now = time.monotonic()
+        deadline = now + self.options.reply_timeout_s
+        resend = self.options.resend_interval_s
+        next_resend = now + resend if resend > 0 else math.inf
+        while self.fresh is None and not self.stop_requested:
+            now = time.monotonic()
+            left = deadline - now
+            if left <= 0:
+                self.counters.timeouts += 1
+                if self.counters.timeouts <= 10:
+                    self.log(f"no answer to sample time_usec={self.current_usec} within "
+                             f"{self.options.reply_timeout_s:g} s: holding the last command")
+                return
+            if now >= next_resend:
+                for msg in bundle:
+                    self._send(msg)
+                self.counters.resends += 1
+                next_resend = now + resend
+            for msg in poll(self.conn, min(left, next_resend - now)):
+                self.handle(msg)
+                if self.fresh is not None:
+                    # stop reading here: what follows belongs to the next sample
+                    break
+
+    def _wait_until(self, deadline: float) -> None:
+        """realtime: read and apply commands until the wall clock reaches ``deadline``."""
+        while not self.stop_requested:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return
+            for msg in poll(self.conn, left):
+                self.handle(msg)
+
+    def _apply(self, cmd: link.ActuatorCommand) -> None:
+        """One control period with ``cmd`` held; a disarmed command stops the rotors."""
+        omega = cmd.omega_rad_s
+        model = self.sim.model
+        w_min = model.w_min
+        if not cmd.armed:
+            self.counters.disarmed_steps += 1
+            omega = np.zeros(4)
+            # The model clamps commands to omega_min, the idle speed an armed ESC holds; a disarmed
+            # ESC stops its motor, so the clamp is lowered to 0 for this step.
+            model.w_min = min(w_min, 0.0)
+        try:
+            self.sim.step(omega)
+        finally:
+            model.w_min = w_min
+
+    def _record(self, k: int) -> None:
+        s = self.sim.state
+        r = self.rows
+        r["t_usec"].append(self.time_usec(k))
+        r["pos_nwu"].append(s[0:3].copy())
+        r["vel_nwu"].append(s[3:6].copy())
+        r["euler_nwu"].append(s[6:9].copy())
+        r["omega_rotor"].append(s[12:16].copy())
+
+    def _diverged(self) -> bool:
+        s = self.sim.state
+        e = np.asarray(self.scenario.reference.setpoint_m) - s[0:3]
+        return bool(np.max(np.abs(e)) > DIVERGED_POSITION_M or np.max(np.abs(s[6:8])) > DIVERGED_ANGLE_RAD)
+
+    def run(self) -> int:
+        """Fly the scenario; 0 = done (or stopped by a signal), 1 = diverged, 3 = no controller,
+        4 = the controller closed the TCP connection."""
+        start = time.monotonic()
+        self.status = "running"
+        code = 0
+        try:
+            self._wait_for_peer()
+            t_start = None
+            for k in range(self.n_steps):
+                if self.stop_requested:
+                    self.status = "interrupted"
+                    break
+                realtime = self.options.clock == "realtime"
+                if realtime and t_start is not None:
+                    slot = t_start + k * self.dt_us * 1e-6
+                    lateness = time.monotonic() - slot
+                    if lateness > self.dt_us * 1e-6:
+                        # more than a period behind: count it and re-base the clock rather than sprint
+                        self.counters.missed_deadlines += 1
+                        t_start += lateness
+                    elif lateness < 0:
+                        self._wait_until(slot)
+                self.current_usec = self.time_usec(k)
+                self.fresh = None
+                m = self.sim.measure()
+                self._record(k)
+                bundle = self.sample_messages(k, m)
+                for msg in bundle:
+                    self._send(msg)
+                if not self.first_reply:
+                    self._wait_first_reply(bundle, start)
+                    self.first_reply_wall = time.monotonic()
+                    if realtime:
+                        t_start = time.monotonic() - k * self.dt_us * 1e-6
+                elif realtime:
+                    self._wait_until(t_start + (k + 1) * self.dt_us * 1e-6)
+                else:
+                    self._wait_lockstep(bundle)
+                if not realtime and self.fresh is not None:
+                    self.held = self.fresh
+                self.rows["cmd_t_usec"].append(self.held.time_usec)
+                self.rows["armed"].append(self.held.armed)
+                if self.diverged_check_and_step():
+                    code = 1
+                    break
+                self.rows["omega_applied"].append(self.sim.omega_cmd.copy())
+                self.counters.steps += 1
+            else:
+                self.status = "completed"
+        except StartTimeout as exc:
+            self.log(str(exc))
+            self.status = "no controller"
+            code = 3
+        except LinkClosed as exc:
+            self.log(str(exc))
+            self.status = "link closed"
+            code = 4
+        finally:
+            end = time.monotonic()
+            self.wall_time_s = end - start
+            if self.first_reply_wall is not None:
+                self.flight_time_s = end - self.first_reply_wall
+            self._trim_rows()
+        return code
+
+    def diverged_check_and_step(self) -> bool:
+        """Step with the held command; True (and status 'diverged') if the vehicle has left hover."""
+        try:
+            self._apply(self.held)
+        except FloatingPointError as exc:
+            self.log(str(exc))
+            self.status = "diverged"
+            return True
+        if self._diverged():
+            self.log(f"diverged at t = {self.sim.t_s:.3f} s")
+            self.status = "diverged"
+            self.rows["omega_applied"].append(self.sim.omega_cmd.copy())
+            return True
+        return False
+
+    def _trim_rows(self) -> None:
+        """Keep whole rows only (a run stopped between recording and stepping leaves a partial one)."""
+        n = min(len(v) for v in self.rows.values()) if self.rows["t_usec"] else 0
+        for key in self.rows:
+            del self.rows[key][n:]
+
+    # -- outputs -------------------------------------------------------------------------------
+    def summary(self) -> dict:
+        c = self.counters
+        return {
+            "status": self.status,
+            "scenario": self.scenario.name,
+            "seed": self.seed,
+            "clock": self.options.clock,
+            "profile": self.options.profile,
+            "dt_us": self.dt_us,
+            "rate_hz": 1e6 / self.dt_us,
+            "steps_planned": self.n_steps,
+            "steps": c.steps,
+            "replies": c.replies,
+            "stale_replies": c.stale_replies,
+            "timeouts": c.timeouts,
+            "late_commands": c.late_commands,
+            "missed_deadlines": c.missed_deadlines,
+            "resends": c.resends,
+            "disarmed_steps": c.disarmed_steps,
+            "controller_lockstep_flag": self.controller_lockstep_flag,
+            "wall_time_s": self.wall_time_s,
+            "flight_time_s": self.flight_time_s,
+            # the first step is excluded: it includes the wait for the controller's first answer
+            "steps_per_s": (c.steps - 1) / self.flight_time_s if self.flight_time_s > 0 and c.steps > 1 else None,
+            "streams": {s.name: s.period for s in self.streams.values()},
+            "counters": {"sent": c.sent, "received": c.received, "commands": c.commands},
+        }
+
+    def record_arrays(self) -> dict[str, np.ndarray]:
+        """Per step k: t_usec (int64) of the sample, the true state at it (pos_nwu m, vel_nwu m/s,
+        euler_nwu rad, omega_rotor rad/s: paper frames), the rotor command applied over the step
+        (omega_applied rad/s, after the model's clamp), which sample that command answered
+        (cmd_t_usec, -1 = the initial hover command) and whether it was armed."""
+        r = self.rows
+        n = len(r["t_usec"])
+        return {
+            "t_usec": np.array(r["t_usec"], dtype=np.int64),
+            "pos_nwu": np.array(r["pos_nwu"], dtype=float).reshape(n, 3),
+            "vel_nwu": np.array(r["vel_nwu"], dtype=float).reshape(n, 3),
+            "euler_nwu": np.array(r["euler_nwu"], dtype=float).reshape(n, 3),
+            "omega_rotor": np.array(r["omega_rotor"], dtype=float).reshape(n, 4),
+            "omega_applied": np.array(r["omega_applied"], dtype=float).reshape(n, 4),
+            "cmd_t_usec": np.array(r["cmd_t_usec"], dtype=np.int64),
+            "armed": np.array(r["armed"], dtype=bool),
+            "dt_us": np.array(self.dt_us, dtype=np.int64),
+            "seed": np.array(self.seed, dtype=np.int64),
+            "setpoint_nwu": np.array(self.scenario.reference.setpoint_m, dtype=float),
+        }

@@ -1,0 +1,166 @@
+"""``mavdob-sim``: the quadrotor simulator behind a MAVLink link (see ``sim_bridge/bridge.py``)."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import signal
+import sys
+from pathlib import Path
+
+EXAMPLE = """examples:
+  # two terminals, lockstep over UDP: the controller listens, the simulator speaks first
+  mavdob controller --connect udpin:127.0.0.1:14560 --scenario paper --observer proposed
+  mavdob-sim --connect udpout:127.0.0.1:14560 --scenario paper --duration 10 --record sim.npz
+
+  # the other way round, PX4-style: the simulator listens on TCP, the controller connects
+  mavdob-sim --connect tcpin:127.0.0.1:4560 --scenario px4x --profile px4 --json sim.json
+  mavdob controller --connect tcp:127.0.0.1:4560 --scenario px4x --state-source hil-state
+
+The two default --connect strings both listen (udpin:127.0.0.1:14560): one side must be given
+udpout: (or tcp:) so that it speaks first.
+
+start-up: a listening (udpin:/tcpin:) simulator waits for the controller's first packet.  Then it
+sends sample 0 and, until the first HIL_ACTUATOR_CONTROLS answers it, re-sends it every
+--reply-timeout seconds; with no answer after --start-timeout seconds it exits with status 3.
+After that, an unanswered sample is re-sent every --resend-interval seconds and, after
+--reply-timeout, the simulator warns and steps on with the last command.
+time_usec of sample k is 1 + k * round(1e6 / rate) µs (never 0: MAVLink's "no time stamp").
+exit status: 0 done (or stopped by SIGINT/SIGTERM, outputs written), 1 diverged, 2 bad arguments,
+3 no controller, 4 the controller closed the TCP connection.
+"""
+
+
+def _positive(text: str) -> float:
+    value = float(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="mavdob-sim",
+        description="Quadrotor simulator of Zaki & Unel eq. (1)-(13) speaking MAVLink HIL "
+        "(HIL_SENSOR, HIL_GPS, HIL_STATE_QUATERNION, ATTITUDE, LOCAL_POSITION_NED out; "
+        "HIL_ACTUATOR_CONTROLS in), lockstep or real time.",
+        epilog=EXAMPLE,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--connect", default="udpin:127.0.0.1:14560",
+                   help="pymavlink connection string: udpin:HOST:PORT, udpout:HOST:PORT, tcpin:HOST:PORT, "
+                        "tcp:HOST:PORT (default: udpin:127.0.0.1:14560)")
+    p.add_argument("--scenario", default="paper", help="built-in name (paper, realistic, px4x) or a TOML file (default: paper)")
+    p.add_argument("--seed", type=int, help="noise seed (default: the scenario's)")
+    p.add_argument("--duration", type=_positive, help="seconds of sim time (default: the scenario's)")
+    p.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep",
+                   help="lockstep: step when the answer to the current sample arrives; realtime: step on the "
+                        "wall clock with the newest command (default: lockstep)")
+    p.add_argument("--rate", type=_positive, help="control/sensor rate, Hz: one HIL_SENSOR per step "
+                   "(default: the scenario's control_rate_hz)")
+    p.add_argument("--attitude-rate", type=_positive,
+                   help="ATTITUDE rate, Hz, rounded to a whole number of samples (default: --rate)")
+    p.add_argument("--position-rate", type=_positive,
+                   help="LOCAL_POSITION_NED rate, Hz, rounded to a whole number of samples (default: --rate)")
+    p.add_argument("--gps-rate", type=_positive, default=10.0, help="HIL_GPS rate, Hz (default: 10)")
+    p.add_argument("--profile", choices=("default", "px4"), default="default",
+                   help="px4: send only what PX4's simulators send (HEARTBEAT, HIL_SENSOR, HIL_GPS, and "
+                        "HIL_STATE_QUATERNION on request); default: also ATTITUDE and LOCAL_POSITION_NED")
+    p.add_argument("--tlog", type=Path, help="write every message sent and received to this .tlog (wall-clock stamps)")
+    p.add_argument("--json", type=Path, help="write the run's summary (steps, replies, timeouts, late commands, "
+                   "missed deadlines, message counters) here")
+    p.add_argument("--record", type=Path, help="write the true state per step to this .npz (t_usec, pos_nwu, "
+                   "vel_nwu, euler_nwu, omega_rotor, omega_applied, cmd_t_usec, armed)")
+    p.add_argument("--reply-timeout", type=_positive, default=1.0,
+                   help="lockstep: seconds to wait for each answer before warning and holding the last "
+                        "command; before the first answer, the period at which sample 0 is re-sent (default: 1)")
+    p.add_argument("--resend-interval", type=float, default=0.2,
+                   help="lockstep: re-send a sample still unanswered after this many seconds, within "
+                        "--reply-timeout (0: never; default: 0.2)")
+    p.add_argument("--start-timeout", type=_positive, default=30.0,
+                   help="seconds to wait for the controller's first contact and first answer (default: 30)")
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    from mavdob.config import ConfigError, load_scenario
+
+    try:
+        scenario = load_scenario(args.scenario)
+    except ConfigError as exc:
+        print(f"mavdob-sim: {exc}", file=sys.stderr)
+        return 2
+    if args.duration is not None:
+        scenario = dataclasses.replace(scenario, duration_s=args.duration)
+    rate = args.rate if args.rate is not None else scenario.control_rate_hz
+    if not 10.0 <= rate <= 20000.0:
+        print(f"mavdob-sim: --rate must be in [10, 20000] Hz, got {rate:g}", file=sys.stderr)
+        return 2
+
+    from mavdob.node import open_link
+
+    from .bridge import SIM_COMPONENT_ID, SIM_SYSTEM_ID, BridgeOptions, SimBridge
+
+    options = BridgeOptions(
+        clock=args.clock,
+        rate_hz=rate,
+        attitude_rate_hz=args.attitude_rate,
+        position_rate_hz=args.position_rate,
+        gps_rate_hz=args.gps_rate,
+        profile=args.profile,
+        reply_timeout_s=args.reply_timeout,
+        start_timeout_s=args.start_timeout,
+        resend_interval_s=max(0.0, args.resend_interval),
+    )
+    try:
+        conn = open_link(args.connect, SIM_SYSTEM_ID, SIM_COMPONENT_ID)
+    except (OSError, ValueError) as exc:
+        print(f"mavdob-sim: cannot open {args.connect}: {exc}", file=sys.stderr)
+        return 2
+    bridge = SimBridge(conn, scenario, scenario.seed if args.seed is None else args.seed, options)
+
+    def _stop(signum, frame):
+        bridge.stop_requested = True
+
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+    writer = None
+    if args.tlog:
+        from mavdob.tlog import TlogWriter, record_connection
+
+        args.tlog.parent.mkdir(parents=True, exist_ok=True)
+        writer = TlogWriter(args.tlog)
+        record_connection(conn, writer)
+    try:
+        code = bridge.run()
+    finally:
+        if writer is not None:
+            writer.close()
+        conn.close()
+    summary = bridge.summary()
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(summary, indent=2))
+    if args.record:
+        import numpy as np
+
+        args.record.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(args.record, **bridge.record_arrays())
+    # Outputs are written: from here on a late SIGTERM/SIGINT must not turn a clean exit into a
+    # kill (Python restores the default handlers while it shuts down, unless they are ignored).
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    rate_text = f"{summary['steps_per_s']:.0f} steps/s" if summary["steps_per_s"] else "-"
+    print(
+        f"mavdob-sim: {summary['status']}: {summary['steps']}/{summary['steps_planned']} steps in "
+        f"{summary['flight_time_s']:.2f} s after the first answer ({rate_text}); stale {summary['stale_replies']}, timeouts "
+        f"{summary['timeouts']}, late {summary['late_commands']}, missed deadlines {summary['missed_deadlines']}",
+        file=sys.stderr,
+    )
+    return code
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
