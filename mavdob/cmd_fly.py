@@ -69,7 +69,8 @@ def fly_one(scenario_arg: str, scenario, observer: str, out: Path, duration_s: f
     try:
         time.sleep(0.3)  # let the controller bind before the simulator speaks
         sim = subprocess.run(sim_cmd, timeout=timeout)
-        if sim.returncode != 0:
+        # Exit code 1 is a flight that diverged: a result for the table, not a failure.
+        if sim.returncode not in (0, 1):
             raise RuntimeError(f"mavdob-sim exited with {sim.returncode} (observer {observer})")
     finally:
         ctl.terminate()
@@ -81,33 +82,51 @@ def fly_one(scenario_arg: str, scenario, observer: str, out: Path, duration_s: f
     return paths
 
 
-def errors_from_records(sim_npz: Path, ctl_npz: Path, setpoint_m) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Join the simulator's true state and the controller's desired angles on time_usec.
+def run_from_records(scenario, observer: str, sim_npz: Path, ctl_npz: Path, diverged_at_s=None):
+    """Join the simulator's true state and the controller's record on time_usec -> a RunResult.
 
-    Returns (t_s, error (N, 6), saturated (N,)) with e = desired - actual as in experiment.error_vector.
+    The errors are those of the in-process run (experiment.error_vector): e = desired - actual,
+    with the desired angles the controller used for that sample.
     """
-    from .experiment import error_vector
+    from sim_bridge.disturbances import PeriodicDisturbance
+
+    from .experiment import RunResult, error_vector
 
     sim = np.load(sim_npz)
     ctl = np.load(ctl_npz)
     ctl_index = {int(t): i for i, t in enumerate(ctl["t_usec"])}
-    rows, times, sat = [], [], []
-    for i, t in enumerate(sim["t_usec"]):
-        j = ctl_index.get(int(t))
-        if j is None:
-            continue
-        state = np.zeros(9)
-        state[0:3] = sim["pos_nwu"][i]
-        state[6:9] = sim["euler_nwu"][i]
-        rows.append(error_vector(setpoint_m, state, ctl["euler_d_nwu"][j]))
-        times.append(int(t))
-        sat.append(bool(ctl["saturated"][j]) if "saturated" in ctl.files else False)
-    t_usec = np.array(times, dtype=np.int64)
-    return (t_usec - t_usec[0]) / 1e6 if t_usec.size else t_usec, np.array(rows).reshape(-1, 6), np.array(sat, dtype=bool)
+    pairs = [(i, ctl_index[int(t)]) for i, t in enumerate(sim["t_usec"]) if int(t) in ctl_index]
+    si = np.array([i for i, _ in pairs], dtype=int)
+    ci = np.array([j for _, j in pairs], dtype=int)
+    t_usec = sim["t_usec"][si].astype(np.int64)
+    t_s = (t_usec - t_usec[0]) / 1e6 if t_usec.size else np.zeros(0)
+    setpoint = scenario.reference.setpoint_m
+    state = np.zeros((si.size, 9))
+    state[:, 0:3] = sim["pos_nwu"][si]
+    state[:, 6:9] = sim["euler_nwu"][si]
+    euler_d = ctl["euler_d_nwu"][ci]
+    error = np.array([error_vector(setpoint, x, ed) for x, ed in zip(state, euler_d)]).reshape(-1, 6)
+    disturbance = PeriodicDisturbance(scenario.disturbance, scenario.vehicle)
+    return RunResult(
+        scenario=scenario.name,
+        observer=observer,
+        dt_s=scenario.dt_s,
+        t_s=t_s,
+        error=error,
+        position_m=state[:, 0:3],
+        euler_rad=state[:, 6:9],
+        euler_d_rad=euler_d,
+        disturbance=np.array([disturbance(t) for t in t_s]).reshape(-1, 6),
+        estimate=np.hstack([ctl["f_hat"][ci], ctl["tau_hat"][ci]]).reshape(-1, 6),
+        omega_rad_s=ctl["omega_cmd"][ci],
+        saturated=ctl["saturated"][ci].astype(bool),
+        diverged_at_s=diverged_at_s,
+    )
 
 
 def run(args) -> int:
-    from .experiment import format_table2, summarize_errors, table2
+    from .cmd_table2 import write_plots
+    from .experiment import format_table2, summarize, table2
 
     try:
         scenario = load_scenario(args.scenario)
@@ -119,13 +138,16 @@ def run(args) -> int:
 
         scenario = dataclasses.replace(scenario, duration_s=args.duration)
     args.out.mkdir(parents=True, exist_ok=True)
-    summaries = {}
+    results = {}
     for observer in args.observers:
         print(f"flying '{scenario.name}' with observer '{observer}' ...", file=sys.stderr)
         paths = fly_one(args.scenario, scenario, observer, args.out, scenario.duration_s)
-        t, err, sat = errors_from_records(paths["sim.npz"], paths["ctl.npz"], scenario.reference.setpoint_m)
-        sim_summary = json.loads(paths["sim.json"].read_text()) if paths["sim.json"].exists() else {}
-        summaries[observer] = summarize_errors(t, err, sat, scenario.settle_time_s, sim_summary.get("diverged_at_s"))
+        sim_summary = json.loads(paths["sim.json"].read_text())
+        diverged_at = None
+        if sim_summary.get("status") == "diverged":
+            diverged_at = sim_summary["steps"] * sim_summary["dt_us"] / 1e6
+        results[observer] = run_from_records(scenario, observer, paths["sim.npz"], paths["ctl.npz"], diverged_at)
+    summaries = {obs: summarize(r, scenario.settle_time_s) for obs, r in results.items()}
     table = {"scenario": scenario.name, "settle_time_s": scenario.settle_time_s, "observers": summaries}
     print(format_table2(table))
     print(f"tlogs and records in {args.out}/")
@@ -135,6 +157,8 @@ def run(args) -> int:
     if args.compare_inprocess:
         inproc, _ = table2(scenario, args.observers)
         print(compare_tables(table, inproc))
+    if not args.no_plots:
+        write_plots(scenario, results, args.out / "figures")
     return 0
 
 

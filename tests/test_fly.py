@@ -1,0 +1,38 @@
+"""mavdob fly: the two-process Table II equals the in-process one within float32 precision."""
+
+import dataclasses
+import json
+import subprocess
+import sys
+
+import pytest
+
+from mavdob.config import load_scenario
+from mavdob.experiment import METRIC_KEYS, table2
+
+pytestmark = pytest.mark.slow
+
+# MAVLink carries float32: every sensor value is rounded by at most 6e-8 of itself on the way to
+# the controller, and the actuator command on the way back.  The stable closed loop passes this
+# on with a gain of order one; over 1 s we measured at most 1.4e-6 relative on any Table II
+# entry.  1e-4 leaves a margin of 70 while still catching any real difference (a frame sign,
+# a one-sample shift or a wrong rate moves the entries by percents).
+RTOL = 1e-4
+
+
+def test_two_process_table_matches_in_process(tmp_path):
+    out = tmp_path / "fly.json"
+    cmd = [sys.executable, "-m", "mavdob.cli", "fly", "--duration", "1", "--observers", "conventional,proposed",
+           "--out", str(tmp_path / "fly"), "--json", str(out), "--no-plots"]
+    subprocess.run(cmd, check=True, timeout=300, capture_output=True)
+    two = json.loads(out.read_text())
+    scenario = dataclasses.replace(load_scenario("paper"), duration_s=1.0)
+    one, _ = table2(scenario, ["conventional", "proposed"])
+    assert two["scenario"] == one["scenario"] == "paper"
+    for observer in ("conventional", "proposed"):
+        a, b = two["observers"][observer], one["observers"][observer]
+        assert a["status"] == b["status"] == "ok"
+        for key in METRIC_KEYS:
+            assert a[key] == pytest.approx(b[key], rel=RTOL), (observer, key)
+    assert (tmp_path / "fly" / "proposed-sim.tlog").stat().st_size > 0
+    assert (tmp_path / "fly" / "proposed-ctl.tlog").stat().st_size > 0
