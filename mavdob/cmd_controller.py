@@ -84,7 +84,8 @@ def run(args) -> int:
         print(f"mavdob controller: {exc}", file=sys.stderr)
         return 2
     from .link import DEFAULT_HOME
-    from .node import CONTROLLER_COMPONENT_ID, CONTROLLER_SYSTEM_ID, ControllerNode, open_link
+    from .connection import open_link
+    from .node import CONTROLLER_COMPONENT_ID, CONTROLLER_SYSTEM_ID, ControllerNode
 
     if args.rate is not None and not 10.0 <= args.rate <= 20000.0:
         print(f"mavdob controller: --rate must be in [10, 20000] Hz, got {args.rate:g}", file=sys.stderr)

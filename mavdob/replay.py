@@ -438,7 +438,6 @@ def analyse_autopilot(
         )
     if len(att_grid):
         notes.append(f"VbDOB input: measured body rates ({rate_src}) and the torque estimate (U2, U3, U4)/I from the PWM outputs")
-    nyq = sorted({round(v["nyquist_hz"], 6) for v in grids.values()})
     if grids:
         parts = [f"{k} loop dt = {v['dt_s']:.4g} s (Nyquist {v['nyquist_hz']:.3g} Hz)" for k, v in grids.items()]
         notes.append(

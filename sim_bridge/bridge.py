@@ -55,7 +55,7 @@ import numpy as np
 from mavdob import link
 from mavdob.config import Scenario
 from mavdob.frames import euler_nwu_to_ned, rotation_zyx
-from mavdob.node import LinkClosed, peer_known, poll
+from mavdob.connection import LinkClosed, peer_known, poll
 
 from .sensors import isa_pressure_hpa, isa_temperature_c, magnetometer_frd_gauss, pressure_altitude_m
 from .simulator import Simulator

@@ -99,7 +99,7 @@ def main(argv=None) -> int:
         print(f"mavdob-sim: --rate must be in [10, 20000] Hz, got {rate:g}", file=sys.stderr)
         return 2
 
-    from mavdob.node import open_link
+    from mavdob.connection import open_link
 
     from .bridge import SIM_COMPONENT_ID, SIM_SYSTEM_ID, BridgeOptions, SimBridge
 
