@@ -251,6 +251,7 @@ def test_own_link_capture_of_a_controller_run_without_rate(tmp_path, capsys):
 
 
 def test_own_link_figures(own_link_tlog, capsys, tmp_path):
+    pytest.importorskip("matplotlib")  # figures are the 'plot' extra, not a test dependency
     path, _ = own_link_tlog
     rc, out, err = _run_cli(capsys, path, "--observers", "conventional", "--plots", tmp_path / "figs")
     assert rc == 0, err
