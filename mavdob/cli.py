@@ -16,6 +16,7 @@ COMMANDS = {
     "fly": "mavdob.cmd_fly",
     "replay": "mavdob.cmd_replay",
     "proxy": "mavdob.cmd_proxy",
+    "robustness": "mavdob.cmd_robustness",
 }
 
 
@@ -53,7 +54,12 @@ def main(argv=None) -> int:
     if args.command is None:
         parser.print_help()
         return 2
-    return int(args._run(args) or 0)
+    try:
+        return int(args._run(args) or 0)
+    except BrokenPipeError:
+        # Output piped into e.g. 'head', which closed early: not an error of ours.
+        sys.stderr.close()
+        return 0
 
 
 def _first_line(module_name: str) -> str:

@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .cmd_table2 import parse_observers
-from .config import OBSERVER_NAMES, ConfigError, load_scenario
+from .cmd_common import parse_observers, scenario_from_args
+from .config import OBSERVER_NAMES
 
 HELP = "fly a scenario with simulator and controller as two processes over MAVLink and print Table II"
 EXAMPLE = """examples:
@@ -128,15 +128,9 @@ def run(args) -> int:
     from .cmd_table2 import write_plots
     from .experiment import format_table2, summarize, table2
 
-    try:
-        scenario = load_scenario(args.scenario)
-    except ConfigError as exc:
-        print(f"mavdob fly: {exc}", file=sys.stderr)
+    scenario = scenario_from_args(args.scenario, args.duration, "mavdob fly")
+    if scenario is None:
         return 2
-    if args.duration:
-        import dataclasses
-
-        scenario = dataclasses.replace(scenario, duration_s=args.duration)
     args.out.mkdir(parents=True, exist_ok=True)
     results = {}
     for observer in args.observers:

@@ -34,7 +34,7 @@ examples (from the repository root):
 
 
 def _observers(text: str) -> list[str]:
-    from .cmd_table2 import parse_observers
+    from .cmd_common import parse_observers
 
     return parse_observers(text)
 

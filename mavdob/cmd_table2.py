@@ -7,7 +7,8 @@ import json
 import sys
 from pathlib import Path
 
-from .config import OBSERVER_NAMES, ConfigError, load_scenario
+from .cmd_common import parse_observers, scenario_from_args
+from .config import OBSERVER_NAMES
 
 HELP = "fly a scenario in-process with each observer and print Table II"
 EXAMPLE = """examples:
@@ -15,16 +16,6 @@ EXAMPLE = """examples:
   mavdob table2 --scenario realistic --observers conventional,proposed --json out/t2.json
   mavdob table2 --scenario my.toml --plots out/figs
 """
-
-
-def parse_observers(text: str) -> list[str]:
-    names = [o.strip() for o in text.split(",") if o.strip()]
-    bad = [o for o in names if o not in OBSERVER_NAMES]
-    if bad or not names:
-        raise argparse.ArgumentTypeError(
-            f"unknown observer(s) {', '.join(bad) or '(none given)'}; allowed: {', '.join(OBSERVER_NAMES)}"
-        )
-    return names
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -39,15 +30,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args) -> int:
     from .experiment import format_table2, table2
 
-    try:
-        scenario = load_scenario(args.scenario)
-    except ConfigError as exc:
-        print(f"mavdob table2: {exc}", file=sys.stderr)
+    scenario = scenario_from_args(args.scenario, args.duration, "mavdob table2")
+    if scenario is None:
         return 2
-    if args.duration:
-        import dataclasses
-
-        scenario = dataclasses.replace(scenario, duration_s=args.duration)
     table, results = table2(scenario, args.observers)
     print(format_table2(table))
     if args.json:
