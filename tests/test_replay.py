@@ -334,7 +334,13 @@ class _Receiver:
         monkeypatch.setenv("MAVLINK20", "1")  # the v2.0 dialect: msgids above 255 (ESC_TELEMETRY_1_TO_4)
         self.port = _free_udp_port()
         self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{self.port}", dialect="ardupilotmega")
-        self.conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20)
+        # A whole capture sent at full speed outruns a reader thread on a loaded machine; the
+        # kernel caps SO_RCVBUF at net.core.rmem_max (about 200 kB), so ask as root for more.
+        so_rcvbufforce = getattr(socket, "SO_RCVBUFFORCE", 33)  # Linux's value; Python does not name it
+        try:
+            self.conn.port.setsockopt(socket.SOL_SOCKET, so_rcvbufforce, 16 << 20)
+        except OSError:
+            self.conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 16 << 20)
         self.counts: Counter = Counter()
         self.stop = threading.Event()
         self.thread = threading.Thread(target=self._loop, daemon=True)
