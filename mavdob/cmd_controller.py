@@ -20,11 +20,27 @@ EXAMPLE = """examples:
   mavdob-sim --connect tcpin:127.0.0.1:4560 --scenario px4x --profile px4
   mavdob controller --connect tcp:127.0.0.1:4560 --scenario px4x --state-source hil-state
 
+  # a signed link: both processes read the same key file (32 random bytes here)
+  head -c 32 /dev/urandom > link.key && chmod 600 link.key
+  mavdob controller --connect udpin:127.0.0.1:14560 --signing-key link.key --json ctl.json
+  mavdob-sim --connect udpout:127.0.0.1:14560 --signing-key link.key --duration 5 --json sim.json
+
 The two default --connect strings both listen (udpin:127.0.0.1:14560): one side must be given
 udpout: (or tcp:) so that it speaks first.  Speaking first, the controller sends armed HEARTBEATs
 at 1 Hz until data arrives.  It answers every HIL_SENSOR with exactly one HIL_ACTUATOR_CONTROLS
 echoing its time_usec.  It stops on SIGINT/SIGTERM, after --max-runtime, or when the simulator
 has been silent for --link-timeout seconds, writing --tlog, --json and --record on the way out.
+
+input: only messages from --allow-peer (default 1:200, our simulator), signed with the key if
+--signing-key is given, of the types a simulator sends, with sane values and sensor times that do
+not go back, are used.  Everything else is dropped and counted by reason.  The counters are in
+the status line (every --status-every s), in the final summary, and under "link" in --json.
+stale state: with a state (attitude/position) older than --state-timeout the last command is held
+for --hold-time, then the failsafe flies level and descends at 0.5 m/s on the IMU alone.  When
+fresh state returns it brakes to a stop; after 0.05 s fresh and below 0.1 m/s a rebuilt core flies
+again from where the vehicle is, its set point returning to the scenario's at 0.05 m/s.
+simulator restart: a sensor time that goes back to its first second after 0.5 s of silence starts
+a new session: fresh core, state and answers.
 """
 
 
@@ -48,9 +64,13 @@ def _home(text: str):
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--connect", default="udpin:127.0.0.1:14560",
-                   help="pymavlink connection string; udpin:/tcpin: listen for a simulator that sends first, "
-                        "udpout:/tcp: speak first (default: udpin:127.0.0.1:14560)")
+    from .connection import add_link_arguments, connect_arg, non_negative_arg
+    from .guard import DEFAULT_CONTROLLER_ALLOW
+
+    p.add_argument("--connect", default="udpin:127.0.0.1:14560", type=connect_arg,
+                   help="udpin:HOST:PORT or tcpin:HOST:PORT listen for a simulator that sends first, udpout:HOST:PORT "
+                        "or tcp:HOST:PORT speak first; HOST a numeric IPv4 address or localhost, nothing else "
+                        "(default: udpin:127.0.0.1:14560)")
     p.add_argument("--scenario", default="paper",
                    help="built-in name (paper, realistic, px4x) or a TOML file: nominal vehicle, gains, observer "
                         "spec and set point, as in-process runs use them (default: paper)")
@@ -75,26 +95,43 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-runtime", type=_positive, help="stop after this many seconds of wall time")
     p.add_argument("--link-timeout", type=_positive, default=5.0,
                    help="stop when nothing has come from the simulator for this many seconds after first contact (default: 5)")
+    add_link_arguments(p, DEFAULT_CONTROLLER_ALLOW, "simulator (who may feed sensors)")
+    p.add_argument("--state-timeout", type=_positive, default=0.05, metavar="S",
+                   help="a state (ATTITUDE + LOCAL_POSITION_NED or HIL_STATE_QUATERNION) older than this many seconds "
+                        "of sample time is stale: keep it above the state's period (default: 0.05)")
+    p.add_argument("--hold-time", type=non_negative_arg, default=0.2, metavar="S",
+                   help="with a stale state, hold the last command this long, then fly the failsafe (default: 0.2)")
 
 
 def run(args) -> int:
+    from .connection import link_setup, load_link_key, open_link
+    from .guard import CONTROLLER
+    from .link import DEFAULT_HOME
+    from .node import CONTROLLER_COMPONENT_ID, CONTROLLER_SYSTEM_ID, ControllerNode, FailsafeParams
+    from .signing import CONTROLLER_LINK_ID, KeyFileError
+
+    def log(text: str) -> None:
+        print(f"mavdob controller: {text}", file=sys.stderr, flush=True)
+
     try:
         scenario = load_scenario(args.scenario)
     except ConfigError as exc:
         print(f"mavdob controller: {exc}", file=sys.stderr)
         return 2
-    from .link import DEFAULT_HOME
-    from .connection import open_link
-    from .node import CONTROLLER_COMPONENT_ID, CONTROLLER_SYSTEM_ID, ControllerNode
-
     if args.rate is not None and not 10.0 <= args.rate <= 20000.0:
         print(f"mavdob controller: --rate must be in [10, 20000] Hz, got {args.rate:g}", file=sys.stderr)
+        return 2
+    try:
+        key = load_link_key(args, log)
+    except KeyFileError as exc:
+        log(str(exc))
         return 2
     try:
         conn = open_link(args.connect, CONTROLLER_SYSTEM_ID, CONTROLLER_COMPONENT_ID)
     except (OSError, ValueError) as exc:
         print(f"mavdob controller: cannot open {args.connect}: {exc}", file=sys.stderr)
         return 2
+    guard = link_setup(key, conn, args.allow_peer, CONTROLLER, CONTROLLER_LINK_ID, log)
     node = ControllerNode(
         conn,
         scenario,
@@ -103,6 +140,10 @@ def run(args) -> int:
         state_source=args.state_source,
         request_hil_state_us=args.request_hil_state,
         home=args.home if args.home is not None else DEFAULT_HOME,
+        log=log,
+        guard=guard,
+        failsafe=FailsafeParams(state_timeout_s=args.state_timeout, hold_s=args.hold_time),
+        status_every_s=args.status_every,
     )
 
     def _stop(signum, frame):
@@ -138,7 +179,9 @@ def run(args) -> int:
     c = node.counters
     print(
         f"mavdob controller: stopped ({reason}): {c.samples} samples, {c.replies} answers, {c.core_updates} core "
-        f"updates, {c.duplicates} re-sent samples, {c.hover_replies_no_rate + c.hover_replies_no_state} hover answers",
+        f"updates, {c.duplicates} re-sent samples, {c.hover_replies_no_rate + c.hover_replies_no_state} hover answers, "
+        f"{c.hold_samples} held, {c.failsafe_samples} failsafe ({c.failsafe_entries} entries, {c.recoveries} "
+        f"recoveries), {c.session_resets} simulator restarts; {guard.status_text()}",
         file=sys.stderr,
     )
     return 0

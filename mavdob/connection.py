@@ -2,32 +2,92 @@
 
 Shared by the controller process (``mavdob.node``) and the simulator process
 (``sim_bridge.bridge``), so that neither imports the other's loop.  All framing and parsing is
-pymavlink's; this module only decides when to read.
+pymavlink's; this module only decides when to read, and what gets in.
+
+``--connect`` is validated (``parse_connect``) before pymavlink sees it.  Only
+``udpin:``/``udpout:``/``tcpin:``/``tcp:`` with a numeric IPv4 address (or ``localhost``) and a
+port are accepted.  A pymavlink connection string can also name a serial device, a log file to
+read or write, an executable to run, a UDP broadcast or a websocket, and none of those gets
+through.
+
+``Receiver`` is each process's single way in.  It reads raw datagrams (UDP) or stream chunks (TCP)
+from the connection's socket and passes them through the process's ``guard.InboundGuard``.
+Only accepted messages come out, and they go to pymavlink's ``post_message`` (its bookkeeping
+and our --tlog hook).  It also decides which address a listening (udpin:) end answers: the sender
+of the last *accepted* message.  pymavlink alone would add every sender to its client list and
+send to all of them.  A udpout: end takes datagrams only from the address it was told to use
+(anything else is wrong_address).
 """
 
 from __future__ import annotations
 
+import collections
 import errno
+import ipaddress
 import os
+import re
 import select
 import socket
 import sys
+import time
 from typing import Any, Iterator
 
 from . import link
+
+CONNECT_SCHEMES = ("udpin", "udpout", "tcpin", "tcp")
+_CONNECT_RE = re.compile(r"(udpin|udpout|tcpin|tcp):([^:]+):([0-9]{1,5})")
+
+
+class ConnectError(ValueError):
+    """A --connect string we refuse to hand to pymavlink."""
+
+
+def parse_connect(text: str) -> tuple[str, str, int]:
+    """'udpin:127.0.0.1:14560' -> ('udpin', '127.0.0.1', 14560), or ConnectError saying why not.
+
+    Allowed: SCHEME:HOST:PORT with SCHEME one of udpin, udpout (UDP, listening / speaking first),
+    tcpin, tcp (TCP, listening / connecting); HOST a numeric IPv4 address, or localhost
+    (127.0.0.1); PORT 1-65535.  The listening schemes may bind 0.0.0.0.  The speaking ones need a
+    unicast address (no 0.0.0.0, no broadcast, no multicast).
+    """
+    m = _CONNECT_RE.fullmatch(str(text))
+    if m is None:
+        raise ConnectError(
+            f"--connect {text!r}: expected udpin:HOST:PORT, udpout:HOST:PORT, tcpin:HOST:PORT or tcp:HOST:PORT "
+            "with HOST a numeric IPv4 address or localhost (serial devices, files and other pymavlink "
+            "connection kinds are not accepted)"
+        )
+    scheme, host, port_text = m.groups()
+    if host == "localhost":
+        host = "127.0.0.1"
+    try:
+        addr = ipaddress.IPv4Address(host)
+    except ValueError:
+        raise ConnectError(f"--connect {text!r}: {host!r} is not a numeric IPv4 address (or localhost)") from None
+    port = int(port_text)
+    if not 1 <= port <= 65535:
+        raise ConnectError(f"--connect {text!r}: port must be 1-65535")
+    if addr.is_multicast or addr == ipaddress.IPv4Address("255.255.255.255"):
+        raise ConnectError(f"--connect {text!r}: broadcast and multicast addresses are not accepted")
+    if scheme in ("udpout", "tcp") and addr.is_unspecified:
+        raise ConnectError(f"--connect {text!r}: {scheme} needs the peer's address, not 0.0.0.0")
+    return scheme, str(addr), port
 
 
 def open_link(connect: str, source_system: int, source_component: int) -> Any:
     """A pymavlink ``mavutil`` connection speaking MAVLink 2, common dialect.
 
-    connect: a pymavlink connection string (udpin:HOST:PORT, udpout:HOST:PORT, tcpin:HOST:PORT,
-    tcp:HOST:PORT).  MAVLink 2 is needed: HIL_SENSOR's ``id`` is a MAVLink 2 extension field.
+    connect: udpin:HOST:PORT, udpout:HOST:PORT, tcpin:HOST:PORT or tcp:HOST:PORT, checked by
+    ``parse_connect`` (ConnectError, a ValueError, otherwise).  MAVLink 2 is needed: HIL_SENSOR's
+    ``id`` is a MAVLink 2 extension field.
     """
+    scheme, host, port = parse_connect(connect)
+    connect = f"{scheme}:{host}:{port}"
     # mavutil picks the v1.0 or v2.0 dialect package from this variable when the connection is made.
     os.environ["MAVLINK20"] = "1"
     from pymavlink import mavutil
 
-    if connect.startswith(("udpin:", "udp:")):
+    if scheme == "udpin":
         _warn_if_udp_port_taken(connect)
     conn = mavutil.mavlink_connection(
         connect, source_system=source_system, source_component=source_component, dialect=link.DIALECT_NAME
@@ -101,7 +161,9 @@ def _check_eof(conn: Any) -> None:
 
 
 def poll(conn: Any, timeout_s: float) -> Iterator[Any]:
-    """Wait up to ``timeout_s`` for the socket to become readable, then yield every message pymavlink
+    """Unguarded reading, kept for tools: the two processes read through ``Receiver`` instead.
+
+    Wait up to ``timeout_s`` for the socket to become readable, then yield every message pymavlink
     can parse from what has arrived (BAD_DATA skipped).  Never blocks longer than ``timeout_s``.
     Raises LinkClosed when a TCP peer has closed the connection."""
     fd = conn.fd  # re-read each time: mavtcpin switches from the listening socket to the accepted one
@@ -122,3 +184,185 @@ def poll(conn: Any, timeout_s: float) -> Iterator[Any]:
         if msg.get_type() == "BAD_DATA":
             continue
         yield msg
+
+
+# --------------------------------------------------------------------------------------------
+# The guarded way in
+
+
+MAX_DATAGRAM = 65535
+READS_PER_POLL = 2000  # datagrams (or TCP chunks) read per poll at most, then back to the caller's clock
+
+
+class Receiver:
+    """The one way messages get into a process: socket -> ``guard.feed`` -> accepted messages.
+
+    ``poll(timeout_s)`` waits up to ``timeout_s`` for the socket, then yields the accepted messages
+    of what has arrived, in order.  It never blocks longer than ``timeout_s`` (plus the time to
+    read one burst).  Messages not consumed (the caller stopped iterating) are kept for the next
+    poll.  It raises LinkClosed when a TCP peer has closed the connection.
+    """
+
+    def __init__(self, conn: Any, guard: Any, clock=time.monotonic):
+        self.conn = conn
+        self.guard = guard
+        self.clock = clock
+        self.pending: collections.deque = collections.deque()
+        self.udp = hasattr(conn, "udp_server")
+        self.listening = bool(getattr(conn, "udp_server", False))
+        self.peer_address: tuple | None = None  # udpin: where answers go (the last accepted sender)
+
+    def poll(self, timeout_s: float) -> Iterator[Any]:
+        if not self.pending:
+            self._read(timeout_s)
+        while self.pending:
+            yield self.pending.popleft()
+
+    def _read(self, timeout_s: float) -> None:
+        conn = self.conn
+        fd = conn.fd  # re-read each time: mavtcpin switches from the listening socket to the accepted one
+        try:
+            ready, _, _ = select.select([fd], [], [], max(0.0, timeout_s))
+        except (OSError, ValueError):
+            ready = [fd]
+        if not ready:
+            return
+        if self.udp:
+            self._read_udp()
+        else:
+            _check_eof(conn)
+            self._read_tcp()
+
+    def _read_udp(self) -> None:
+        conn, guard = self.conn, self.guard
+        sock = conn.port
+        for _ in range(READS_PER_POLL):
+            try:
+                data, addr = sock.recvfrom(MAX_DATAGRAM)
+            except (BlockingIOError, InterruptedError):
+                return
+            except ConnectionRefusedError:  # an ICMP "port unreachable" for something we sent
+                continue
+            except OSError:
+                return
+            now = self.clock()
+            if not self.listening and addr != conn.destination_addr:
+                guard.drop("wrong_address", f"a datagram from {addr[0]}:{addr[1]}, not from the peer "
+                                            f"{conn.destination_addr[0]}:{conn.destination_addr[1]}")
+                continue
+            msgs = guard.feed(data, now, datagram=True)
+            if msgs:
+                if self.listening:
+                    self._adopt(addr)
+                for m in msgs:
+                    conn.post_message(m)
+                self.pending.extend(msgs)
+
+    def _adopt(self, addr: tuple) -> None:
+        """udpin: answer the sender of the last accepted message, and only it."""
+        conn = self.conn
+        if self.peer_address != addr:
+            if self.peer_address is not None:
+                self.guard.log(f"peer address changed from {self.peer_address[0]}:{self.peer_address[1]} "
+                               f"to {addr[0]}:{addr[1]}")
+            self.peer_address = addr
+        if conn.clients != {addr}:
+            conn.clients = {addr}
+            conn.clients_last_alive = {addr: time.time()}
+        conn.last_address = addr
+
+    def _read_tcp(self) -> None:
+        conn, guard = self.conn, self.guard
+        for _ in range(READS_PER_POLL):
+            try:
+                data = conn.recv(MAX_DATAGRAM)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as exc:
+                raise LinkClosed(f"{conn.address}: {exc}") from None
+            if not data:
+                return
+            if isinstance(data, str):  # mavtcpin returns '' before a connection is accepted
+                data = data.encode("latin-1")
+            msgs = guard.feed(bytes(data), self.clock(), datagram=False)
+            for m in msgs:
+                conn.post_message(m)
+            self.pending.extend(msgs)
+            if _stream_socket(conn) is None:
+                return
+
+
+# --------------------------------------------------------------------------------------------
+# Command-line pieces both processes share
+
+
+def connect_arg(text: str) -> str:
+    """argparse type of --connect: the validated, normalised connection string."""
+    import argparse
+
+    try:
+        scheme, host, port = parse_connect(text)
+    except ConnectError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return f"{scheme}:{host}:{port}"
+
+
+def allow_arg(text: str):
+    """argparse type of --allow-peer: a guard.AllowList."""
+    import argparse
+
+    from .guard import AllowList
+
+    try:
+        return AllowList.parse(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def non_negative_arg(text: str) -> float:
+    import argparse
+
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not value >= 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be >= 0 and finite, got {text}")
+    return value
+
+
+def add_link_arguments(p, default_allow: str, peer: str) -> None:
+    """--signing-key, --allow-peer and --status-every (``peer``: who the other end is, for the help)."""
+    from pathlib import Path
+
+    p.add_argument("--signing-key", type=Path, metavar="FILE",
+                   help="sign every message and accept only messages signed with this key (MAVLink 2 signing, "
+                        "pymavlink).  FILE holds 32 raw bytes, or 64 hex digits, or a passphrase (key = "
+                        "sha256(passphrase), as MAVProxy and QGroundControl derive it).  The key is never taken "
+                        "on the command line")
+    p.add_argument("--allow-peer", type=allow_arg, default=allow_arg(default_allow), metavar="SYS:COMP[,...]",
+                   help=f"system:component ids accepted as the {peer}; SYS:* for any component of a system; "
+                        f"everything else is dropped as wrong_sender (default: {default_allow})")
+    p.add_argument("--status-every", type=non_negative_arg, default=5.0, metavar="S",
+                   help="seconds of wall time between one-line status reports on stderr, with the link's drop "
+                        "counters (0: none; default: 5)")
+
+
+def load_link_key(args, log) -> bytes | None:
+    """The --signing-key file's key (None without the option).  Raises signing.KeyFileError.
+    Called before the connection is opened, so a bad key file opens no socket."""
+    from . import signing
+
+    return None if args.signing_key is None else signing.load_key(args.signing_key, warn=log)
+
+
+def link_setup(key: bytes | None, conn: Any, allow, profile, link_id: int, log) -> Any:
+    """Signing on ``conn`` (if a key is given) and the process's InboundGuard, sharing its signing."""
+    from . import signing
+    from .guard import InboundGuard
+
+    if key is not None:
+        signing.enable(conn, key, link_id)
+        log(f"MAVLink 2 signing on (key id {signing.key_id(key)}, link id {link_id}): unsigned and "
+            "wrongly signed messages are dropped")
+    return InboundGuard.for_connection(profile, conn, allow, log=log)

@@ -14,15 +14,50 @@ Per sample, in order (the same as ``experiment.run_inprocess``: m = measure; cmd
   2. without a known period (no ``rate_hz``), the first sample is answered with the hover command
      and the period is taken from the time_usec step to the second sample;
   3. without a state yet (no ATTITUDE + LOCAL_POSITION_NED, no HIL_STATE_QUATERNION), the answer
-     is the hover command, and the core does not advance;
-  4. otherwise the core runs once and its rotor speeds are sent.
+     is the hover command, and the core does not advance (mode "startup");
+  4. with a fresh state the core runs once and its rotor speeds are sent (mode "normal");
+  5. with a stale state (see "Failsafe" below) the core does not run: the last command is held
+     (mode "hold"), and then the failsafe command is sent (mode "failsafe").
+
+Failsafe (``FailsafeParams``).  The state's age is the sample's time minus the time stamp of the
+state message it would fly on (ATTITUDE's at millisecond resolution).  It is measured on the sample
+clock, which in real time is the wall clock, so one rule serves lockstep and real time.
+  * age <= state_timeout_s (0.05 s): fresh, mode "normal";
+  * state_timeout_s < age <= state_timeout_s + hold_s (0.2 s): mode "hold".  The last command
+    computed on fresh data is sent again (at start-up: hover), and the core is frozen;
+  * beyond that, or with no state at all for that long after the session's first sample: mode
+    "failsafe".  The attitude is dead-reckoned from the last fresh one with the gyro, and the
+    vertical speed from the last fresh one with the accelerometer (from level and at rest if
+    there never was a state).  The command is level attitude (PD, 10 rad/s, critically damped,
+    on the nominal inertia; yaw rate damped), and a descent at 0.5 m/s: a PI on the vertical
+    speed (6 /s, 9 /s^2, so that the nominal mass's error is taken up), as a thrust bounded to
+    0.5-1.2 nominal hover thrusts and divided by cos(roll) cos(pitch);
+  * recovery: with a fresh state again the failsafe brakes the vehicle to a stop on the measured
+    velocity (2 /s, tilting at most 0.2 rad, vertical speed target 0).  Once the state has been
+    fresh, and the speed below recover_speed_m_s (0.1 m/s), for recover_s (0.05 s) on end, the
+    core is rebuilt (fresh filters and observers, as at start-up) and flies again.  It starts with
+    its set point where the vehicle is, and the set point then moves back to the scenario's at
+    return_speed_m_s (0.05 m/s).  The core is never handed a large position or velocity error.
+    With Table I's gains and the proposed observer (realistic scenario, in process), fresh cores
+    diverged when started 0.5 m off in x and y, or 1 m low and 0.3 m to the side, or 0.2 m to the
+    side while descending at 0.2 m/s.  Out of "hold" (fresh data back within the hold time) the core just
+    resumes, with its state and set point from before the gap.
+
+Sessions.  When the guard says a message starts a new session of the simulator (it restarted:
+its sensor time went back to its first second after a silence, see ``mavdob/guard.py``), the node
+drops everything it holds from the old session.  It makes a fresh core, forgets the state, the
+answers and the period (unless --rate gives it), and asks again for HIL_STATE_QUATERNION if it
+was asked for.  It then flies the new session from its start.
 
 Heartbeats: at 1 Hz of the samples' clock once samples arrive (so a lockstep run is reproducible),
 and at 1 Hz of wall time while none arrive (speaking first on udpout:/tcp:, the way PX4 opens a
 session with its simulator, and keeping the link alive while the simulator stalls).
 
-The transport helpers here (``open_link``, ``peer_known``, ``poll``) are shared with the simulator
-process (``sim_bridge/bridge.py``): pymavlink does the framing, they only wait on its socket.
+Input.  Everything received goes through ``mavdob/connection.py``'s ``Receiver`` and the
+controller's ``guard.InboundGuard`` (allow-list, signing, sanity and time checks) before
+``handle`` sees it.  ``handle`` itself is the unguarded dispatcher that ``mavdob replay`` feeds
+from a capture.  The transport helpers are shared with the simulator process
+(``sim_bridge/bridge.py``): pymavlink does the framing, they only wait on its socket.
 """
 
 from __future__ import annotations
@@ -37,9 +72,12 @@ from typing import Any, Callable
 import numpy as np
 
 from . import link
-from .connection import LinkClosed, peer_known, poll
 from .config import Scenario
+from .connection import LinkClosed, Receiver, peer_known
 from .core import ControllerCore
+from .frames import rotation_zyx
+from .guard import CONTROLLER, DEFAULT_CONTROLLER_ALLOW, AllowList, InboundGuard, StatusTicker
+from .mixer import Mixer
 
 CONTROLLER_SYSTEM_ID = 1
 CONTROLLER_COMPONENT_ID = 1  # MAV_COMP_ID_AUTOPILOT1: the controller plays the autopilot's part
@@ -49,6 +87,40 @@ COMMAND_RETRY_S = 1.0
 COMMAND_RETRIES = 5
 STATE_SOURCES = ("auto", "attitude", "hil-state")
 ANSWER_MEMORY = 256  # answers kept for repeated samples: far more than a link reorders
+STATUS_EVERY_S = 5.0  # wall seconds between status lines on stderr (the CLI's --status-every)
+
+# Modes of the answer to a sample (record "mode")
+MODE_NORMAL, MODE_HOLD, MODE_FAILSAFE, MODE_STARTUP = 0, 1, 2, 3
+MODE_NAMES = {MODE_NORMAL: "normal", MODE_HOLD: "hold", MODE_FAILSAFE: "failsafe", MODE_STARTUP: "startup"}
+
+
+@dataclass(frozen=True)
+class FailsafeParams:
+    """The controller's stale-state behaviour (module docstring, "Failsafe").  Times in s of the
+    sample clock; the failsafe command's gains in SI units."""
+
+    state_timeout_s: float = 0.05  # a state older than this is stale (set it above the state's period)
+    hold_s: float = 0.2  # then the last command is held this long before the failsafe
+    recover_s: float = 0.05  # fresh state for this long ends the failsafe
+    descent_rate_m_s: float = 0.5  # failsafe: descend at this vertical speed
+    vertical_kp_1_s: float = 6.0  # failsafe vertical-speed PI: (m/s^2) per (m/s) of error...
+    vertical_ki_1_s2: float = 9.0  # ...and per m of its integral (double pole at 3 rad/s), which takes up the mass error
+    vertical_integral_max_m_s2: float = 3.0  # anti-windup bound on the integral term
+    attitude_bandwidth_rad_s: float = 10.0  # failsafe: level-attitude PD, critically damped
+    thrust_min_fraction: float = 0.5  # failsafe thrust bounds, in nominal hover thrusts
+    thrust_max_fraction: float = 1.2
+    max_dead_reckoning_step_s: float = 0.1  # a longer sample gap is integrated as this much
+    return_speed_m_s: float = 0.05  # after a failsafe, the set point moves back from where the vehicle was at this speed
+    brake_gain_1_s: float = 2.0  # failsafe with fresh state again: horizontal (m/s^2) per (m/s), to stop the drift...
+    brake_tilt_max_rad: float = 0.2  # ...tilting at most this much
+    recover_speed_m_s: float = 0.1  # ...and the core takes over once the speed is below this
+
+    def __post_init__(self):
+        for name in ("state_timeout_s", "recover_s", "attitude_bandwidth_rad_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"FailsafeParams.{name} must be > 0")
+        if not self.hold_s >= 0:
+            raise ValueError("FailsafeParams.hold_s must be >= 0")
 
 
 # --------------------------------------------------------------------------------------------
@@ -72,6 +144,12 @@ class ControllerCounters:
     state_from_hil_state: int = 0
     state_age_max_us: int = 0  # oldest state message used (sample time - state time)
     stale_state: int = 0  # samples answered with a state message older than the sample (held or lost)
+    hold_entries: int = 0  # normal -> hold (the state went stale)
+    hold_samples: int = 0  # samples answered with the held command
+    failsafe_entries: int = 0  # -> failsafe
+    failsafe_samples: int = 0  # samples answered with the failsafe command
+    recoveries: int = 0  # failsafe -> normal (core rebuilt)
+    session_resets: int = 0  # new sessions of the simulator (it restarted): everything reset
     heartbeats_sent: int = 0
     sim_heartbeats: int = 0
     command_acks: dict = field(default_factory=dict)
@@ -91,6 +169,9 @@ class ControllerNode:
         MAV_CMD_SET_MESSAGE_INTERVAL at this interval (µs; 0 = its default rate, every sample).
     home: the NWU origin for HIL_STATE_QUATERNION's lat/lon/alt, or "first": the first
         HIL_STATE_QUATERNION is taken to be at the scenario's initial position.
+    guard: the InboundGuard ``run`` reads through (default: CONTROLLER profile, allow-list
+        DEFAULT_CONTROLLER_ALLOW, signing as ``conn`` is set up).
+    failsafe: FailsafeParams.  status_every_s: status line period in ``run`` (0: none).
     """
 
     def __init__(
@@ -103,6 +184,9 @@ class ControllerNode:
         request_hil_state_us: int | None = None,
         home: link.GeoPoint | str = link.DEFAULT_HOME,
         log: Callable[[str], None] | None = None,
+        guard: InboundGuard | None = None,
+        failsafe: FailsafeParams = FailsafeParams(),
+        status_every_s: float = 0.0,
     ):
         if state_source not in STATE_SOURCES:
             raise ValueError(f"state_source must be one of {STATE_SOURCES}, got {state_source!r}")
@@ -118,11 +202,29 @@ class ControllerNode:
         self.log = log or (lambda text: print(f"mavdob controller: {text}", file=sys.stderr))
         # Hover: every rotor at the nominal vehicle's hover speed, the answer when the core cannot run.
         self.hover_omega = np.full(4, self.vehicle.hover_omega_rad_s())
+        self.rate_hz = rate_hz
         self.dt_us: int | None = None
         self.core: ControllerCore | None = None
         if rate_hz is not None:
             self._make_core(int(round(1e6 / rate_hz)))
         self.counters = ControllerCounters()
+        self.guard = guard if guard is not None else InboundGuard.for_connection(
+            CONTROLLER, conn, AllowList.parse(DEFAULT_CONTROLLER_ALLOW), log=self.log)
+        self.failsafe = failsafe
+        self.failsafe_mixer = Mixer(self.vehicle)
+        self.status_every_s = status_every_s
+        self.start_wall: float | None = None
+        # Failsafe state
+        self.mode = MODE_STARTUP
+        self.session_first_usec: int | None = None
+        self.fresh_since_usec: int | None = None
+        self.last_normal_omega = self.hover_omega.copy()
+        self.dr_euler: np.ndarray | None = None  # dead-reckoned attitude (NWU, rad)
+        self.dr_vz = 0.0  # dead-reckoned vertical speed (NWU up, m/s)
+        self.dr_t_usec: int | None = None
+        self.dr_dt_s = 0.0
+        self.fs_integral = 0.0  # failsafe vertical-speed PI: its integral term (m/s^2)
+        self._state_age_us = 0
         self.stop_requested = False
         self.exit_reason = ""
         # Link state
@@ -143,7 +245,7 @@ class ControllerNode:
         self.request_last_wall = -math.inf
         self.request_acked = False
         # Record: one row per distinct sample answered
-        self.rows: dict[str, list] = {k: [] for k in ("t_usec", "euler_d_nwu", "f_hat", "tau_hat", "omega_cmd", "core_updated", "saturated")}
+        self.rows: dict[str, list] = {k: [] for k in ("t_usec", "euler_d_nwu", "f_hat", "tau_hat", "omega_cmd", "core_updated", "saturated", "mode", "session")}
 
     # -- set-up --------------------------------------------------------------------------------
     def _make_core(self, dt_us: int) -> None:
@@ -243,6 +345,7 @@ class ControllerNode:
         # A state older than its sample is held (a slower state stream) or was lost on the way:
         # either way the core flies on it, and it is not recovered (only HIL_SENSOR is re-sent).
         c = self.counters
+        self._state_age_us = age_us  # the age the failsafe reads (ATTITUDE's at millisecond resolution)
         c.state_age_max_us = max(c.state_age_max_us, age_us)
         c.stale_state += int(age_us > 0)
 
@@ -263,7 +366,8 @@ class ControllerNode:
             return
         if self.last_sample_usec is not None and t < self.last_sample_usec:
             # older than the newest sample and never seen (reordered on the way): answered, so that
-            # every HIL_SENSOR gets its one reply, but the core does not go back in time
+            # every HIL_SENSOR gets its one reply, but the core does not go back in time.  (The
+            # guard drops such samples as time_backwards; a replayed capture may still hold them.)
             c.out_of_order += 1
             self._reply(t, self.last_omega)
             return
@@ -271,6 +375,8 @@ class ControllerNode:
         self.last_sample_usec = t
         if self.first_sample_usec is None:
             self.first_sample_usec = t
+        if self.session_first_usec is None:
+            self.session_first_usec = t
 
         if self.core is None and previous is not None and t > previous:
             self._make_core(t - previous)
@@ -284,17 +390,34 @@ class ControllerNode:
         telemetry = None
         if self.core is None:
             c.hover_replies_no_rate += 1
+            mode = MODE_STARTUP
         else:
             state = self._state(t)
-            if state is None:
-                c.hover_replies_no_state += 1
-            else:
-                m = link.measurement_from(link.decode_hil_sensor(msg), state)
+            imu = link.decode_hil_sensor(msg)
+            age_us = None if state is None else self._state_age_us
+            fresh = age_us is not None and age_us <= self.failsafe.state_timeout_s * 1e6
+            self._dead_reckon(t, imu, state if fresh else None)
+            mode = self._next_mode(t, fresh, age_us, state)
+            if mode == MODE_NORMAL:
+                self._return_setpoint(t)
+                m = link.measurement_from(imu, state)
                 cmd = self.core.update(m)
                 omega, updated, saturated = cmd.omega_rad_s, True, bool(cmd.saturated)
                 telemetry = self.core.telemetry
                 c.core_updates += 1
                 c.saturated += int(saturated)
+                self.last_normal_omega = np.array(omega, dtype=float)
+            elif mode == MODE_STARTUP:
+                c.hover_replies_no_state += 1
+            elif mode == MODE_HOLD:
+                omega = self.last_normal_omega
+                c.hold_samples += 1
+            else:
+                if self.mode != MODE_FAILSAFE:
+                    self.fs_integral = 0.0
+                omega = self._failsafe_omega(imu, state if fresh else None)
+                c.failsafe_samples += 1
+        self.mode = mode
 
         if self.next_heartbeat_usec is None or t >= self.next_heartbeat_usec:
             self._send_heartbeat()
@@ -304,15 +427,167 @@ class ControllerNode:
         if len(self.answers) > ANSWER_MEMORY:
             del self.answers[next(iter(self.answers))]  # dicts keep insertion order: the oldest
         self._reply(t, self.last_omega)
-        self._record(t, telemetry, self.last_omega, updated, saturated)
+        self._record(t, telemetry, self.last_omega, updated, saturated, mode)
+
+    # -- failsafe --------------------------------------------------------------------------------
+    def _next_mode(self, t: int, fresh: bool, age_us: int | None, state: link.StateSample | None) -> int:
+        """The mode of this sample (module docstring, "Failsafe"), counting and logging transitions."""
+        fs, c, mode = self.failsafe, self.counters, self.mode
+        if fresh:
+            if mode == MODE_FAILSAFE:
+                # hand back once the state has been fresh, and the vehicle slow, for recover_s on end
+                if float(np.linalg.norm(state.vel_nwu_m_s)) > fs.recover_speed_m_s:
+                    self.fresh_since_usec = None
+                    return MODE_FAILSAFE
+                if self.fresh_since_usec is None:
+                    self.fresh_since_usec = t
+                if t - self.fresh_since_usec < fs.recover_s * 1e6:
+                    return MODE_FAILSAFE
+                self.fresh_since_usec = None
+                self._make_core(self.dt_us)
+                # Re-capture: the fresh core starts with its set point where the vehicle is, and the
+                # set point then returns to the scenario's at return_speed_m_s (see _return_setpoint).
+                self.core.setpoint_m = np.array(state.pos_nwu_m, dtype=float)
+                c.recoveries += 1
+                self.log(f"fresh state and below {fs.recover_speed_m_s:g} m/s for {fs.recover_s:g} s at t = {t * 1e-6:.3f} s: "
+                         f"failsafe over, a fresh core "
+                         f"holds {np.round(self.core.setpoint_m, 3).tolist()} m and returns to the set point at "
+                         f"{fs.return_speed_m_s:g} m/s")
+                return MODE_NORMAL
+            if mode == MODE_HOLD:
+                self.log(f"fresh state again at t = {t * 1e-6:.3f} s: hold over")
+            return MODE_NORMAL
+        self.fresh_since_usec = None
+        if age_us is None:  # no state in this session yet
+            waited_us = t - (self.session_first_usec if self.session_first_usec is not None else t)
+            if waited_us <= (fs.state_timeout_s + fs.hold_s) * 1e6 and mode != MODE_FAILSAFE:
+                return MODE_STARTUP
+            reason = f"no state {waited_us * 1e-6:.3f} s after the first sample"
+        elif age_us <= (fs.state_timeout_s + fs.hold_s) * 1e6:
+            if mode == MODE_FAILSAFE:
+                return MODE_FAILSAFE
+            if mode != MODE_HOLD:
+                c.hold_entries += 1
+                if c.hold_entries <= 10:
+                    self.log(f"state {age_us * 1e-3:.0f} ms old at t = {t * 1e-6:.3f} s: holding the last command "
+                             f"(failsafe after {(fs.state_timeout_s + fs.hold_s) * 1e3:.0f} ms)")
+            return MODE_HOLD
+        else:
+            reason = f"state {age_us * 1e-3:.0f} ms old"
+        if mode != MODE_FAILSAFE:
+            c.failsafe_entries += 1
+            if c.failsafe_entries <= 10:
+                self.log(f"failsafe at t = {t * 1e-6:.3f} s ({reason}): level attitude, descending at "
+                         f"{fs.descent_rate_m_s:g} m/s on the IMU alone")
+        return MODE_FAILSAFE
+
+    def _return_setpoint(self, t: int) -> None:
+        """After a failsafe: move the core's set point back to the scenario's, return_speed_m_s at most."""
+        target = np.asarray(self.scenario.reference.setpoint_m, dtype=float)
+        sp = self.core.setpoint_m
+        gap = target - sp
+        dist = float(np.linalg.norm(gap))
+        if dist == 0.0:
+            return
+        step = self.failsafe.return_speed_m_s * self.dt_us * 1e-6
+        self.core.setpoint_m = target.copy() if dist <= step else sp + gap * (step / dist)
+
+    def _dead_reckon(self, t: int, imu: link.ImuSample, fresh_state: link.StateSample | None) -> None:
+        """Attitude from the gyro and vertical speed from the accelerometer, from the last fresh state."""
+        dt = 0.0 if self.dr_t_usec is None else min(max((t - self.dr_t_usec) * 1e-6, 0.0), self.failsafe.max_dead_reckoning_step_s)
+        self.dr_t_usec = t
+        self.dr_dt_s = dt  # the failsafe's integrator step
+        if fresh_state is not None:
+            self.dr_euler = np.array(fresh_state.euler_nwu_rad, dtype=float)
+            self.dr_vz = float(fresh_state.vel_nwu_m_s[2])
+            return
+        if self.dr_euler is None:
+            # never had a state: start level, at rest (the simulator starts at rest, level)
+            self.dr_euler = np.array([0.0, 0.0, self.scenario.controller.yaw_setpoint_rad])
+            self.dr_vz = 0.0
+            return
+        phi, theta, _ = self.dr_euler
+        p, q, r = (float(v) for v in imu.omega_flu_rad_s)
+        ct = math.cos(theta)
+        ct = math.copysign(max(abs(ct), 0.1), ct)  # keep away from the Euler singularity
+        sf, cf, tt = math.sin(phi), math.cos(phi), math.sin(theta) / ct
+        self.dr_euler = self.dr_euler + dt * np.array([p + (sf * q + cf * r) * tt, cf * q - sf * r, (sf * q + cf * r) / ct])
+        accel_up = float((rotation_zyx(*self.dr_euler) @ np.asarray(imu.specific_force_flu_m_s2, dtype=float))[2])
+        self.dr_vz += dt * (accel_up - self.vehicle.gravity_m_s2)
+
+    def _failsafe_omega(self, imu: link.ImuSample, fresh_state: link.StateSample | None) -> np.ndarray:
+        """The failsafe command (FailsafeParams): the rotor speeds, through the nominal vehicle's mixer.
+
+        Without a fresh state: level attitude, descending at descent_rate_m_s, on the dead-reckoned
+        attitude and vertical speed.  With a fresh state again (waiting to hand back to the core):
+        brake to a stop on the measured velocity, tilting at most brake_tilt_max_rad."""
+        fs, v = self.failsafe, self.vehicle
+        phi, theta, psi = self.dr_euler
+        p, q, r = (float(x) for x in imu.omega_flu_rad_s)
+        g = v.gravity_m_s2
+        phi_d = theta_d = 0.0
+        vz_target = -fs.descent_rate_m_s
+        if fresh_state is not None:
+            vz_target = 0.0
+            vx, vy = (float(x) for x in fresh_state.vel_nwu_m_s[:2])
+            ax, ay = -fs.brake_gain_1_s * vx, -fs.brake_gain_1_s * vy
+            # small-angle inverse of the thrust direction R e3 (frames.rotation_zyx) for yaw psi:
+            # a_x = g (c theta + s phi), a_y = g (s theta - c phi)
+            c, s_ = math.cos(psi), math.sin(psi)
+            lim = fs.brake_tilt_max_rad
+            theta_d = min(max((c * ax + s_ * ay) / g, -lim), lim)
+            phi_d = min(max((s_ * ax - c * ay) / g, -lim), lim)
+        wn = fs.attitude_bandwidth_rad_s
+        kp, kd = wn * wn, 2.0 * wn
+        ixx, iyy, izz = v.inertia_kg_m2
+        torques = (ixx * (kp * (phi_d - phi) - kd * p), iyy * (kp * (theta_d - theta) - kd * q), izz * (-kd * r))
+        error = vz_target - self.dr_vz
+        bound = fs.vertical_integral_max_m_s2
+        self.fs_integral = min(max(self.fs_integral + fs.vertical_ki_1_s2 * error * self.dr_dt_s, -bound), bound)
+        accel = g + fs.vertical_kp_1_s * error + self.fs_integral
+        tilt = max(math.cos(phi) * math.cos(theta), 0.5)
+        hover_thrust = v.mass_kg * g
+        u1 = min(max(v.mass_kg * accel / tilt, fs.thrust_min_fraction * hover_thrust), fs.thrust_max_fraction * hover_thrust)
+        return self.failsafe_mixer.mix(np.array([u1, *torques])).omega_rad_s
+
+    # -- sessions ----------------------------------------------------------------------------------
+    def deliver(self, msg: Any) -> None:
+        """An accepted message (``run`` reads through the guard): a new session resets first."""
+        if self.guard.is_session_start(msg):
+            self.new_session()
+        self.handle(msg)
+
+    def new_session(self) -> None:
+        """The simulator restarted: forget the old session (module docstring, "Sessions")."""
+        c = self.counters
+        c.session_resets += 1
+        self.log(f"new simulator session (#{c.session_resets + 1}): fresh core, state and answers")
+        self.core, self.dt_us = None, None
+        if self.rate_hz is not None:
+            self._make_core(int(round(1e6 / self.rate_hz)))
+        self.last_attitude = self.last_position = self.last_hil_state = None
+        self._hil_state_cache = None
+        self.last_sample_usec = None
+        self.session_first_usec = None
+        self.answers.clear()
+        self.last_omega = self.hover_omega.copy()
+        self.last_normal_omega = self.hover_omega.copy()
+        self.mode = MODE_STARTUP
+        self.fresh_since_usec = None
+        self.dr_euler, self.dr_vz, self.dr_t_usec = None, 0.0, None
+        self.next_heartbeat_usec = None
+        if self.request_hil_state_us is not None:
+            self.request_sent, self.request_acked = 0, False
 
     def _reply(self, t_usec: int, omega: np.ndarray) -> None:
         self.conn.mav.send(link.encode_actuator_controls(t_usec, omega, self.vehicle, armed=True, lockstep=True))
         self.counters.replies += 1
 
-    def _record(self, t_usec: int, telemetry, omega: np.ndarray, updated: bool, saturated: bool) -> None:
+    def _record(self, t_usec: int, telemetry, omega: np.ndarray, updated: bool, saturated: bool, mode: int) -> None:
         r = self.rows
         r["t_usec"].append(t_usec)
+        r["mode"].append(mode)
+        r["session"].append(self.counters.session_resets)
         if telemetry is None:
             # The hover answer: level attitude wanted, no estimate yet.
             r["euler_d_nwu"].append(np.array([0.0, 0.0, self.scenario.controller.yaw_setpoint_rad]))
@@ -331,12 +606,15 @@ class ControllerNode:
         """Serve samples until stopped; returns why it stopped.
 
         Stops on ``stop_requested`` (set by the CLI's SIGTERM/SIGINT handler), after
-        ``max_runtime_s`` of wall time, or when nothing has come from the simulator for
+        ``max_runtime_s`` of wall time, or when nothing has been accepted from the simulator for
         ``link_timeout_s`` after it was first heard (its HEARTBEATs come at 1 Hz of *sim* time, so
         its samples count as signs of life too: a lockstep simulator slower than real time would
-        otherwise look dead).
+        otherwise look dead).  Garbage, or messages from anyone else, do not count.
         """
         start = time.monotonic()
+        self.start_wall = start
+        receiver = Receiver(self.conn, self.guard)
+        ticker = StatusTicker(self.status_every_s, self.log, self.status_line)
         while True:
             now = time.monotonic()
             if self.stop_requested:
@@ -348,15 +626,23 @@ class ControllerNode:
             if self.last_rx_wall is not None and now - self.last_rx_wall >= link_timeout_s:
                 self.exit_reason = "link-timeout"
                 break
+            self.guard.tick(now)
+            ticker.maybe(now)
             self._housekeeping(now)
             try:
-                for msg in poll(self.conn, 0.1):
-                    self.handle(msg)
+                for msg in receiver.poll(0.1):
+                    self.deliver(msg)
             except LinkClosed as exc:
                 self.log(str(exc))
                 self.exit_reason = "link-closed"
                 break
         return self.exit_reason
+
+    def status_line(self) -> str:
+        c = self.counters
+        up = 0.0 if self.start_wall is None else time.monotonic() - self.start_wall
+        return (f"status: {up:.0f} s, {c.samples} samples ({c.core_updates} core, {c.hold_samples} hold, "
+                f"{c.failsafe_samples} failsafe), mode {MODE_NAMES[self.mode]}; {self.guard.status_text()}")
 
     # -- outputs -------------------------------------------------------------------------------
     def summary(self) -> dict:
@@ -374,11 +660,23 @@ class ControllerNode:
             "hil_state_request_acked": self.request_acked,
             "home": self.home if isinstance(self.home, str) else dataclasses.asdict(self.home),
             "counters": {k: v for k, v in vars(c).items()},
+            "failsafe": {
+                "entries": c.failsafe_entries,
+                "samples": c.failsafe_samples,
+                "hold_entries": c.hold_entries,
+                "hold_samples": c.hold_samples,
+                "recoveries": c.recoveries,
+                "mode": MODE_NAMES[self.mode],
+                "params": dataclasses.asdict(self.failsafe),
+            },
+            "link": self.guard.summary(),
         }
 
     def record_arrays(self) -> dict[str, np.ndarray]:
         """Per distinct sample answered: t_usec (int64), euler_d_nwu (N,3) rad, f_hat (N,3) m/s^2,
-        tau_hat (N,3) rad/s^2, omega_cmd (N,4) rad/s, core_updated, saturated (bool)."""
+        tau_hat (N,3) rad/s^2, omega_cmd (N,4) rad/s, core_updated, saturated (bool), mode (int8:
+        MODE_NORMAL 0, MODE_HOLD 1, MODE_FAILSAFE 2, MODE_STARTUP 3), session (int16: 0, then +1
+        per simulator restart)."""
         r = self.rows
         n = len(r["t_usec"])
         return {
@@ -389,5 +687,7 @@ class ControllerNode:
             "omega_cmd": np.array(r["omega_cmd"], dtype=float).reshape(n, 4),
             "core_updated": np.array(r["core_updated"], dtype=bool),
             "saturated": np.array(r["saturated"], dtype=bool),
+            "mode": np.array(r["mode"], dtype=np.int8),
+            "session": np.array(r["session"], dtype=np.int16),
             "dt_us": np.array(-1 if self.dt_us is None else self.dt_us, dtype=np.int64),
         }

@@ -39,6 +39,26 @@ functions of the true state (sensors.py has no noise model for them).
 
 Rotors.  controls[0..3] are rotors 1..4 in the airframe's order (airframe.py), c = omega / omega_max
 (link.omega_to_control).  A command without MAV_MODE_FLAG_SAFETY_ARMED stops the rotors: omega = 0.
+
+Input.  Everything received goes through ``mavdob/connection.py``'s ``Receiver`` and the
+simulator's ``mavdob.guard.InboundGuard``.  Only the allow-listed controller (default 1:1) may
+command the rotors.  HIL_ACTUATOR_CONTROLS must answer a sample that was sent (else
+unexpected_reply) and carry finite controls in [-1, 1].  COMMAND_LONG is honoured only for
+MAV_CMD_SET_MESSAGE_INTERVAL of the streams above.  Other commands are refused, counted and
+answered MAV_RESULT_DENIED.  Every other message type is dropped and counted.
+
+No answer (``hold_time_s``, default 0.2 s of sim time).  The command applied is the newest answer.
+Once the current sample is more than hold_time_s newer than the sample that answer was for, the
+rotors idle instead: omega = max(omega_min, 0), armed, the speed an ESC holds at zero throttle
+(counted as idle_steps, logged once per episode).  The next answer ends it.  In real time this is
+a wall-clock bound, since the sim clock is the wall clock.  In lockstep each sample first waits
+up to reply_timeout_s for its answer (re-sent every resend_interval_s), then steps on with the
+held command.  So while the controller is silent the flight advances one step per
+reply_timeout_s, and the rotors idle after hold_time_s / dt such steps.  After
+``controller_timeout_s`` (default 30 s, wall clock) with nothing accepted from the controller, the
+run ends: status "controller lost", exit code 5.  The controller's HEARTBEATs and answers are its
+signs of life.  The guard reports "peer lost" after 2 s without them and "peer back" when they
+return.  A restarted controller answers the re-sent current sample and the flight goes on.
 """
 
 from __future__ import annotations
@@ -55,7 +75,8 @@ import numpy as np
 from mavdob import link
 from mavdob.config import Scenario
 from mavdob.frames import euler_nwu_to_ned, rotation_zyx
-from mavdob.connection import LinkClosed, peer_known, poll
+from mavdob.connection import LinkClosed, Receiver, peer_known
+from mavdob.guard import DEFAULT_SIMULATOR_ALLOW, REFUSED_COMMAND, SIMULATOR, AllowList, InboundGuard, StatusTicker
 
 from .sensors import isa_pressure_hpa, isa_temperature_c, magnetometer_frd_gauss, pressure_altitude_m
 from .simulator import Simulator
@@ -82,6 +103,10 @@ class StartTimeout(RuntimeError):
     """No controller answered within the start timeout."""
 
 
+class ControllerLost(RuntimeError):
+    """Nothing accepted from the controller for controller_timeout_s after the first answer."""
+
+
 @dataclass(frozen=True)
 class BridgeOptions:
     """How the bridge runs (the CLI flags of ``mavdob-sim``).  Rates in Hz, times in s."""
@@ -96,6 +121,9 @@ class BridgeOptions:
     start_timeout_s: float = 30.0
     resend_interval_s: float = 0.2  # lockstep, after the first answer; 0 = never
     home: link.GeoPoint = link.DEFAULT_HOME
+    hold_time_s: float = 0.2  # sim time a command is held without a newer answer, then the rotors idle
+    controller_timeout_s: float = 30.0  # wall time without anything from the controller: exit 5
+    status_every_s: float = 0.0  # wall seconds between status lines (0: none; the CLI's default is 5)
 
 
 class Stream:
@@ -127,6 +155,8 @@ class BridgeCounters:
     missed_deadlines: int = 0  # realtime: samples that started more than one period late
     resends: int = 0  # samples sent again: sample 0 until a first answer, then any unanswered one
     disarmed_steps: int = 0
+    idle_steps: int = 0  # steps flown with idling rotors: no answer newer than hold_time_s
+    idle_episodes: int = 0
     commands: dict = field(default_factory=dict)  # COMMAND_LONG command id -> count
     sent: dict = field(default_factory=dict)
     received: dict = field(default_factory=dict)
@@ -149,6 +179,7 @@ class SimBridge:
         seed: int,
         options: BridgeOptions = BridgeOptions(),
         log: Callable[[str], None] | None = None,
+        guard: InboundGuard | None = None,
     ):
         if options.clock not in CLOCKS:
             raise ValueError(f"clock must be one of {CLOCKS}")
@@ -187,8 +218,18 @@ class SimBridge:
         self.current_usec = -1
         self.first_reply = False
         self.controller_lockstep_flag: bool | None = None
+        self.max_sent_k = -1  # the newest sample sent (replies to later ones are unexpected_reply)
+        self.idling = False
+        self.idle_omega = np.full(4, max(self.vehicle.omega_min_rad_s, 0.0))
+        self.guard = guard if guard is not None else InboundGuard.for_connection(
+            SIMULATOR, conn, AllowList.parse(DEFAULT_SIMULATOR_ALLOW), log=self.log)
+        self.guard.reply_expected = self._sample_sent
+        self.guard.on_drop = self._on_guard_drop
+        self.receiver = Receiver(conn, self.guard) if conn is not None else None
+        self.start_wall: float | None = None
+        self.ticker = StatusTicker(options.status_every_s, self.log, self.status_line)
         self.rows: dict[str, list] = {
-            k: [] for k in ("t_usec", "pos_nwu", "vel_nwu", "euler_nwu", "omega_rotor", "omega_applied", "cmd_t_usec", "armed")
+            k: [] for k in ("t_usec", "pos_nwu", "vel_nwu", "euler_nwu", "omega_rotor", "omega_applied", "cmd_t_usec", "armed", "idle")
         }
 
     # -- time ----------------------------------------------------------------------------------
@@ -245,6 +286,38 @@ class SimBridge:
         return out
 
     # -- incoming ------------------------------------------------------------------------------
+    def _sample_sent(self, time_usec: int) -> bool:
+        """Whether ``time_usec`` is a sample this run has sent (what an answer may echo)."""
+        k, rest = divmod(time_usec - TIME_ORIGIN_USEC, self.dt_us)
+        return rest == 0 and 0 <= k <= self.max_sent_k
+
+    def _on_guard_drop(self, reason: str, msg, detail: str) -> None:
+        """A COMMAND_LONG from our controller that the guard refused still gets its COMMAND_ACK."""
+        if reason != REFUSED_COMMAND or msg is None or msg.get_type() != "COMMAND_LONG":
+            return
+        if msg.target_system not in (0, SIM_SYSTEM_ID) or msg.target_component not in (0, SIM_COMPONENT_ID):
+            return
+        if self.conn is not None:
+            self._send(D.MAVLink_command_ack_message(msg.command, D.MAV_RESULT_DENIED, 0, 0,
+                                                     msg.get_srcSystem(), msg.get_srcComponent()))
+
+    def _poll(self, timeout_s: float):
+        """Every read goes through here: the guard's clock duties, the status line, the
+        controller-lost check, then the accepted messages."""
+        now = time.monotonic()
+        self.guard.tick(now)
+        self.ticker.maybe(now)
+        silence = self.guard.silence_s(now)
+        if self.first_reply and silence is not None and silence >= self.options.controller_timeout_s:
+            raise ControllerLost(f"nothing from the controller for {silence:.1f} s: giving up")
+        return self.receiver.poll(timeout_s)
+
+    def status_line(self) -> str:
+        c = self.counters
+        k = max(self.max_sent_k, 0)
+        return (f"status: step {k}/{self.n_steps} (t = {k * self.dt_us * 1e-6:.2f} s), {c.replies} replies, "
+                f"{c.timeouts} timeouts, {c.idle_steps} idle steps; {self.guard.status_text()}")
+
     def handle(self, msg) -> None:
         kind = msg.get_type()
         c = self.counters
@@ -307,7 +380,7 @@ class SimBridge:
                 return
             if time.monotonic() - start > self.options.start_timeout_s:
                 raise StartTimeout(f"no controller contacted {self.conn.address} within {self.options.start_timeout_s:g} s")
-            for msg in poll(self.conn, 0.1):
+            for msg in self._poll(0.1):
                 self.handle(msg)
 
     def _wait_first_reply(self, bundle: list, start: float) -> None:
@@ -323,7 +396,7 @@ class SimBridge:
                 self.counters.resends += 1
                 last_send = now
             wait = min(self.options.reply_timeout_s - (now - last_send), 0.1)
-            for msg in poll(self.conn, wait):
+            for msg in self._poll(wait):
                 self.handle(msg)
                 if self.fresh is not None:
                     break
@@ -352,7 +425,8 @@ class SimBridge:
                     self._send(msg)
                 self.counters.resends += 1
                 next_resend = now + resend
-            for msg in poll(self.conn, min(left, next_resend - now)):
+            # at most 0.1 s at a time: a stop request (SIGTERM) is seen promptly even with a long reply timeout
+            for msg in self._poll(min(left, next_resend - now, 0.1)):
                 self.handle(msg)
                 if self.fresh is not None:
                     # stop reading here: what follows belongs to the next sample
@@ -364,8 +438,31 @@ class SimBridge:
             left = deadline - time.monotonic()
             if left <= 0:
                 return
-            for msg in poll(self.conn, left):
+            for msg in self._poll(left):
                 self.handle(msg)
+
+    def _command_for_step(self) -> link.ActuatorCommand:
+        """The held command, or idling rotors once it is more than hold_time_s of sim time old."""
+        cmd = self.held
+        age_us = self.current_usec - cmd.time_usec
+        if self.first_reply and cmd.time_usec >= 0 and age_us > self.options.hold_time_s * 1e6:
+            c = self.counters
+            c.idle_steps += 1
+            if not self.idling:
+                self.idling = True
+                c.idle_episodes += 1
+                if c.idle_episodes <= 10:
+                    self.log(f"no answer newer than sample time_usec={cmd.time_usec} for {age_us * 1e-6:.3f} s "
+                             f"(hold time {self.options.hold_time_s:g} s): idling the rotors at "
+                             f"{self.idle_omega[0]:g} rad/s")
+            self.rows["idle"].append(True)
+            return link.ActuatorCommand(cmd.time_usec, self.idle_omega.copy(), armed=True, lockstep=cmd.lockstep)
+        if self.idling:
+            self.idling = False
+            if self.counters.idle_episodes <= 10:
+                self.log(f"answers again (sample time_usec={cmd.time_usec}): rotors commanded again")
+        self.rows["idle"].append(False)
+        return cmd
 
     def _apply(self, cmd: link.ActuatorCommand) -> None:
         """One control period with ``cmd`` held; a disarmed command stops the rotors."""
@@ -399,8 +496,11 @@ class SimBridge:
 
     def run(self) -> int:
         """Fly the scenario; 0 = done (or stopped by a signal), 1 = diverged, 3 = no controller,
-        4 = the controller closed the TCP connection."""
+        4 = the controller closed the TCP connection, 5 = the controller was lost (controller_timeout_s)."""
+        if self.receiver is None:
+            raise ValueError("SimBridge.run needs a connection")
         start = time.monotonic()
+        self.start_wall = start
         self.status = "running"
         code = 0
         try:
@@ -425,6 +525,7 @@ class SimBridge:
                 m = self.sim.measure()
                 self._record(k)
                 bundle = self.sample_messages(k, m)
+                self.max_sent_k = k
                 for msg in bundle:
                     self._send(msg)
                 if not self.first_reply:
@@ -455,6 +556,10 @@ class SimBridge:
             self.log(str(exc))
             self.status = "link closed"
             code = 4
+        except ControllerLost as exc:
+            self.log(str(exc))
+            self.status = "controller lost"
+            code = 5
         finally:
             end = time.monotonic()
             self.wall_time_s = end - start
@@ -466,7 +571,7 @@ class SimBridge:
     def diverged_check_and_step(self) -> bool:
         """Step with the held command; True (and status 'diverged') if the vehicle has left hover."""
         try:
-            self._apply(self.held)
+            self._apply(self._command_for_step())
         except FloatingPointError as exc:
             self.log(str(exc))
             self.status = "diverged"
@@ -504,6 +609,7 @@ class SimBridge:
             "missed_deadlines": c.missed_deadlines,
             "resends": c.resends,
             "disarmed_steps": c.disarmed_steps,
+            "idle_steps": c.idle_steps,
             "controller_lockstep_flag": self.controller_lockstep_flag,
             "wall_time_s": self.wall_time_s,
             "flight_time_s": self.flight_time_s,
@@ -511,13 +617,22 @@ class SimBridge:
             "steps_per_s": (c.steps - 1) / self.flight_time_s if self.flight_time_s > 0 and c.steps > 1 else None,
             "streams": {s.name: s.period for s in self.streams.values()},
             "counters": {"sent": c.sent, "received": c.received, "commands": c.commands},
+            "failsafe": {
+                "hold_time_s": self.options.hold_time_s,
+                "controller_timeout_s": self.options.controller_timeout_s,
+                "idle_steps": c.idle_steps,
+                "idle_episodes": c.idle_episodes,
+                "idle_omega_rad_s": float(self.idle_omega[0]),
+            },
+            "link": self.guard.summary(),
         }
 
     def record_arrays(self) -> dict[str, np.ndarray]:
         """Per step k: t_usec (int64) of the sample, the true state at it (pos_nwu m, vel_nwu m/s,
         euler_nwu rad, omega_rotor rad/s: paper frames), the rotor command applied over the step
         (omega_applied rad/s, after the model's clamp), which sample that command answered
-        (cmd_t_usec, -1 = the initial hover command) and whether it was armed."""
+        (cmd_t_usec, -1 = the initial hover command), whether it was armed, and whether the rotors
+        idled instead (idle: no answer newer than hold_time_s)."""
         r = self.rows
         n = len(r["t_usec"])
         return {
@@ -529,6 +644,7 @@ class SimBridge:
             "omega_applied": np.array(r["omega_applied"], dtype=float).reshape(n, 4),
             "cmd_t_usec": np.array(r["cmd_t_usec"], dtype=np.int64),
             "armed": np.array(r["armed"], dtype=bool),
+            "idle": np.array(r["idle"], dtype=bool),
             "dt_us": np.array(self.dt_us, dtype=np.int64),
             "seed": np.array(self.seed, dtype=np.int64),
             "setpoint_nwu": np.array(self.scenario.reference.setpoint_m, dtype=float),

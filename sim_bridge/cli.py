@@ -18,6 +18,11 @@ EXAMPLE = """examples:
   mavdob-sim --connect tcpin:127.0.0.1:4560 --scenario px4x --profile px4 --json sim.json
   mavdob controller --connect tcp:127.0.0.1:4560 --scenario px4x --state-source hil-state
 
+  # a signed link: both processes read the same key file (32 random bytes here)
+  head -c 32 /dev/urandom > link.key && chmod 600 link.key
+  mavdob controller --connect udpin:127.0.0.1:14560 --signing-key link.key --json ctl.json
+  mavdob-sim --connect udpout:127.0.0.1:14560 --signing-key link.key --duration 5 --json sim.json
+
 The two default --connect strings both listen (udpin:127.0.0.1:14560): one side must be given
 udpout: (or tcp:) so that it speaks first.
 
@@ -26,9 +31,20 @@ sends sample 0 and, until the first HIL_ACTUATOR_CONTROLS answers it, re-sends i
 --reply-timeout seconds; with no answer after --start-timeout seconds it exits with status 3.
 After that, an unanswered sample is re-sent every --resend-interval seconds and, after
 --reply-timeout, the simulator warns and steps on with the last command.
+no answer: the newest command is held until the current sample is --hold-time (sim) seconds newer
+than the sample it answered; then the rotors idle (omega_min, or 0 for reversible rotors) until
+an answer comes.  In real time that is wall time; in lockstep the flight advances one step per
+--reply-timeout meanwhile.  With nothing from the controller for --controller-timeout (wall)
+seconds the run ends with status 5.  A restarted controller answers the re-sent current sample
+and the flight goes on.
+input: only messages from --allow-peer (default 1:1, our controller), signed with the key if
+--signing-key is given, may command the rotors.  Answers must echo a sample that was sent and
+carry finite controls in [-1, 1].  Of COMMAND_LONG only SET_MESSAGE_INTERVAL for the streams
+above is honoured.  Everything else is dropped and counted by reason: see the status line (every
+--status-every s), the final line and "link" in --json.
 time_usec of sample k is 1 + k * round(1e6 / rate) µs (never 0: MAVLink's "no time stamp").
 exit status: 0 done (or stopped by SIGINT/SIGTERM, outputs written), 1 diverged, 2 bad arguments,
-3 no controller, 4 the controller closed the TCP connection.
+3 no controller, 4 the controller closed the TCP connection, 5 the controller was lost.
 """
 
 
@@ -40,6 +56,9 @@ def _positive(text: str) -> float:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from mavdob.connection import add_link_arguments, connect_arg, non_negative_arg
+    from mavdob.guard import DEFAULT_SIMULATOR_ALLOW
+
     p = argparse.ArgumentParser(
         prog="mavdob-sim",
         description="Quadrotor simulator of Zaki & Unel eq. (1)-(13) speaking MAVLink HIL "
@@ -48,9 +67,9 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=EXAMPLE,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--connect", default="udpin:127.0.0.1:14560",
-                   help="pymavlink connection string: udpin:HOST:PORT, udpout:HOST:PORT, tcpin:HOST:PORT, "
-                        "tcp:HOST:PORT (default: udpin:127.0.0.1:14560)")
+    p.add_argument("--connect", default="udpin:127.0.0.1:14560", type=connect_arg,
+                   help="udpin:HOST:PORT, udpout:HOST:PORT, tcpin:HOST:PORT or tcp:HOST:PORT with HOST a numeric "
+                        "IPv4 address or localhost, nothing else (default: udpin:127.0.0.1:14560)")
     p.add_argument("--scenario", default="paper", help="built-in name (paper, realistic, px4x) or a TOML file (default: paper)")
     p.add_argument("--seed", type=int, help="noise seed (default: the scenario's)")
     p.add_argument("--duration", type=_positive, help="seconds of sim time (default: the scenario's)")
@@ -80,6 +99,12 @@ def build_parser() -> argparse.ArgumentParser:
                         "--reply-timeout (0: never; default: 0.2)")
     p.add_argument("--start-timeout", type=_positive, default=30.0,
                    help="seconds to wait for the controller's first contact and first answer (default: 30)")
+    p.add_argument("--hold-time", type=non_negative_arg, default=0.2, metavar="S",
+                   help="sim seconds a command is held without a newer answer; then the rotors idle (default: 0.2)")
+    p.add_argument("--controller-timeout", type=_positive, default=30.0, metavar="S",
+                   help="after the first answer, stop with status 5 when nothing has come from the controller "
+                        "for this many wall seconds (default: 30)")
+    add_link_arguments(p, DEFAULT_SIMULATOR_ALLOW, "controller (who may command the rotors)")
     return p
 
 
@@ -99,9 +124,14 @@ def main(argv=None) -> int:
         print(f"mavdob-sim: --rate must be in [10, 20000] Hz, got {rate:g}", file=sys.stderr)
         return 2
 
-    from mavdob.connection import open_link
+    from mavdob.connection import link_setup, load_link_key, open_link
+    from mavdob.guard import SIMULATOR
+    from mavdob.signing import SIMULATOR_LINK_ID, KeyFileError
 
     from .bridge import SIM_COMPONENT_ID, SIM_SYSTEM_ID, BridgeOptions, SimBridge
+
+    def log(text: str) -> None:
+        print(f"mavdob-sim: {text}", file=sys.stderr, flush=True)
 
     options = BridgeOptions(
         clock=args.clock,
@@ -113,13 +143,22 @@ def main(argv=None) -> int:
         reply_timeout_s=args.reply_timeout,
         start_timeout_s=args.start_timeout,
         resend_interval_s=max(0.0, args.resend_interval),
+        hold_time_s=args.hold_time,
+        controller_timeout_s=args.controller_timeout,
+        status_every_s=args.status_every,
     )
+    try:
+        key = load_link_key(args, log)
+    except KeyFileError as exc:
+        log(str(exc))
+        return 2
     try:
         conn = open_link(args.connect, SIM_SYSTEM_ID, SIM_COMPONENT_ID)
     except (OSError, ValueError) as exc:
         print(f"mavdob-sim: cannot open {args.connect}: {exc}", file=sys.stderr)
         return 2
-    bridge = SimBridge(conn, scenario, scenario.seed if args.seed is None else args.seed, options)
+    guard = link_setup(key, conn, args.allow_peer, SIMULATOR, SIMULATOR_LINK_ID, log)
+    bridge = SimBridge(conn, scenario, scenario.seed if args.seed is None else args.seed, options, log=log, guard=guard)
 
     def _stop(signum, frame):
         bridge.stop_requested = True
@@ -156,7 +195,8 @@ def main(argv=None) -> int:
     print(
         f"mavdob-sim: {summary['status']}: {summary['steps']}/{summary['steps_planned']} steps in "
         f"{summary['flight_time_s']:.2f} s after the first answer ({rate_text}); stale {summary['stale_replies']}, timeouts "
-        f"{summary['timeouts']}, late {summary['late_commands']}, missed deadlines {summary['missed_deadlines']}",
+        f"{summary['timeouts']}, late {summary['late_commands']}, missed deadlines {summary['missed_deadlines']}, "
+        f"idle steps {summary['idle_steps']}; {guard.status_text()}",
         file=sys.stderr,
     )
     return code

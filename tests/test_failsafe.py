@@ -1,0 +1,291 @@
+"""Faults on the link: defined behaviour at both processes.
+
+* controller: stale or missing state -> hold the last command, then the failsafe (level attitude,
+  0.5 m/s descent on the IMU alone), then recover by itself when fresh state returns;
+* simulator: no answer -> hold the last command for --hold-time, then idle the rotors (real time and
+  lockstep), and give up after --controller-timeout;
+* a process killed (SIGKILL) mid-flight and started again: the survivor reports the peer lost and
+  back, and the pair flies on without restarting the survivor.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+
+from mavdob.node import MODE_FAILSAFE, MODE_HOLD, MODE_NORMAL, MODE_STARTUP
+from test_guard import ControllerHarness, Relay, SimHarness, free_udp_port, parse_all, parser, spawn, stop, wait_bound
+
+BLACKOUT_MS = (1000, 2200)  # ATTITUDE and LOCAL_POSITION_NED stamped in [1.0, 2.2) s of sim time are lost
+
+
+def _state_blackout_hook():
+    rx = parser()
+
+    def hook(direction, data, relay):
+        if direction == "forward":
+            for m in parse_all(rx, data):
+                if m.get_type() in ("ATTITUDE", "LOCAL_POSITION_NED") and BLACKOUT_MS[0] <= m.time_boot_ms < BLACKOUT_MS[1]:
+                    return []
+        return [data]
+
+    return hook
+
+
+def test_controller_holds_then_fails_safe_then_recovers_when_state_is_lost(tmp_path):
+    """Lockstep at 1 kHz through a relay that loses 1.2 s of ATTITUDE and LOCAL_POSITION_NED.
+
+    The last fresh state is stamped 0.999 s.  Past the 0.05 s state timeout the controller holds
+    its last command (from t = 1.050 s); after the 0.2 s hold it flies the failsafe (from
+    t = 1.250 s): level, descending at 0.5 m/s.  The state is back at 2.200 s: the failsafe brakes
+    to a stop on it, and once it has been fresh for 0.05 s and the speed is below 0.1 m/s a fresh
+    core takes over where the vehicle is.  Every step is deterministic: lockstep, and a loss defined
+    on the sim clock."""
+    ctl_port = free_udp_port()
+    relay = Relay(ctl_port, _state_blackout_hook())
+    f = {k: tmp_path / k for k in ("ctl.json", "ctl.npz", "sim.json", "sim.npz", "ctl.log", "sim.log")}
+    ctl = spawn(["-m", "mavdob.cli", "controller", "--connect", f"udpin:127.0.0.1:{ctl_port}", "--scenario", "realistic",
+                 "--rate", "1000", "--json", str(f["ctl.json"]), "--record", str(f["ctl.npz"]), "--max-runtime", "90"],
+                f["ctl.log"])
+    sim = None
+    try:
+        wait_bound(ctl_port, ctl, f["ctl.log"])
+        sim = spawn(["-m", "sim_bridge.cli", "--connect", f"udpout:127.0.0.1:{relay.port}", "--scenario", "realistic",
+                     "--duration", "4.0", "--json", str(f["sim.json"]), "--record", str(f["sim.npz"]),
+                     "--reply-timeout", "10"], f["sim.log"])
+        sim_rc = sim.wait(timeout=90)
+        ctl_rc = stop(ctl)
+    finally:
+        for p in (ctl, sim):
+            if p is not None and p.poll() is None:
+                p.kill()
+                p.wait(5)
+        relay.close()
+    assert sim_rc == 0 and ctl_rc == 0, f["ctl.log"].read_text() + f["sim.log"].read_text()
+    c = json.loads(f["ctl.json"].read_text())
+    fs = c["failsafe"]
+    assert (fs["hold_entries"], fs["entries"], fs["recoveries"], fs["mode"]) == (1, 1, 1, "normal"), fs
+    assert c["link"]["dropped_total"] == 0
+    rec = np.load(f["ctl.npz"])
+    t_ms = np.round((rec["t_usec"] - 1) / 1000.0)
+    mode = rec["mode"]
+    handover = t_ms[(t_ms > 1250) & (mode == MODE_NORMAL)].min()
+    assert 2250 <= handover <= 3400, handover  # braking from 0.5 m/s takes most of a second
+    assert set(mode[t_ms <= 1049]) == {MODE_NORMAL}
+    assert set(mode[(t_ms >= 1050) & (t_ms <= 1249)]) == {MODE_HOLD}
+    assert set(mode[(t_ms >= 1250) & (t_ms < handover)]) == {MODE_FAILSAFE}
+    assert set(mode[t_ms >= handover]) == {MODE_NORMAL}
+    assert fs["hold_samples"] == 200 and fs["samples"] == handover - 1250
+    # the hold repeats the last command flown on fresh data
+    last_fresh = rec["omega_cmd"][t_ms == 1049][0]
+    np.testing.assert_array_equal(rec["omega_cmd"][(t_ms >= 1050) & (t_ms <= 1249)], np.tile(last_fresh, (200, 1)))
+    assert rec["core_updated"][t_ms >= handover].all() and not rec["core_updated"][(t_ms >= 1050) & (t_ms < handover)].any()
+    # what the vehicle did (the simulator's truth)
+    s = json.loads(f["sim.json"].read_text())
+    assert s["status"] == "completed" and s["steps"] == 4000 and s["timeouts"] == 0
+    truth = np.load(f["sim.npz"])
+    ts = np.round((truth["t_usec"] - 1) / 1000.0)
+    tilt_deg = np.degrees(np.abs(truth["euler_nwu"][:, :2])).max(axis=1)
+    vz = truth["vel_nwu"][:, 2]
+    assert tilt_deg[(ts >= 1250) & (ts < 2200)].max() < 5.0  # level in the failsafe
+    assert -0.6 < vz[(ts >= 1900) & (ts < 2200)].mean() < -0.4  # descending at 0.5 m/s
+    assert tilt_deg[(ts >= 2200) & (ts < handover)].max() < 12.0  # braking: at most 0.2 rad
+    assert np.linalg.norm(truth["vel_nwu"][ts == handover]) < 0.15  # stopped when the core takes over
+    assert tilt_deg[ts >= handover].max() < 8.0 and np.abs(vz[ts >= 3700]).max() < 0.1  # flying normally again
+    assert np.abs(truth["pos_nwu"] - truth["setpoint_nwu"]).max() < 0.7
+
+
+def test_controller_without_any_state_hovers_then_fails_safe():
+    h = ControllerHarness()
+    try:
+        sensor_only = lambda k: h.bundle(k)[-1]  # noqa: E731  (HIL_SENSOR, no ATTITUDE/LOCAL_POSITION_NED)
+        for k in range(0, 300, 1):
+            h.send(sensor_only(k))
+            h.answer_to(h.t(k))
+        modes = h.node.record_arrays()["mode"]
+        assert set(modes[:251]) == {MODE_STARTUP}  # 0.25 s: the state timeout + the hold time, on hover
+        assert set(modes[251:]) == {MODE_FAILSAFE}
+        assert h.node.counters.failsafe_entries == 1
+        for k in range(300, 360):  # state again: failsafe for 0.05 s more, then normal with a fresh core
+            h.step(k)
+        modes = h.node.record_arrays()["mode"]
+        assert set(modes[300:350]) == {MODE_FAILSAFE} and set(modes[350:]) == {MODE_NORMAL}
+        assert h.node.counters.recoveries == 1
+    finally:
+        h.close()
+
+
+# --------------------------------------------------------------------------------------------
+# The simulator without answers
+
+
+def test_realtime_simulator_holds_then_idles_then_resumes():
+    """Real time, 250 Hz: answers stop at 0.3 s and come back at 0.9 s.  The held command flies
+    until the sample is 0.2 s newer than the one it answered, then the rotors idle at omega_min,
+    and the next answer ends that."""
+    h = SimHarness(scenario="px4x", duration_s=1.2, clock="realtime", controller_timeout_s=20.0)
+    try:
+        while True:
+            s = h.recv()
+            t = (s.time_usec - 1) * 1e-6
+            if t >= 1.1:
+                break
+            if t < 0.3 or t >= 0.9:
+                h.send(h.answer(s.time_usec))
+        h.thread.join(20)
+    finally:
+        h.close()
+    assert h.code == 0, h.logs[-5:]
+    rec = h.bridge.record_arrays()
+    t = (rec["t_usec"] - 1) * 1e-6
+    idle = rec["idle"]
+    assert h.bridge.counters.idle_episodes == 1 and idle.any()
+    first, last = t[idle].min(), t[idle].max()
+    assert 0.45 <= first <= 0.6, first  # the last answer (t < 0.3 s, a little later in real time) + 0.2 s
+    assert 0.85 <= last <= 1.0, last  # until answers come back
+    assert not idle[t < 0.45].any() and not idle[t > 1.0].any()
+    np.testing.assert_array_equal(rec["omega_applied"][idle], 100.0)  # px4x's omega_min
+    assert any("idling the rotors" in line for line in h.logs) and any("answers again" in line for line in h.logs)
+
+
+def test_lockstep_simulator_waits_holds_idles_and_gives_up():
+    h = SimHarness(scenario="px4x", duration_s=2.0, reply_timeout_s=0.02, hold_time_s=0.02, controller_timeout_s=0.6)
+    try:
+        h.fly(10)
+        h.thread.join(20)
+    finally:
+        h.close()
+    b = h.bridge
+    assert h.code == 5 and b.status == "controller lost"
+    c = b.counters
+    assert c.timeouts >= 10 and c.idle_steps >= 1 and c.steps == 10 + c.timeouts
+    rec = b.record_arrays()
+    # 0.02 s at 250 Hz = 5 samples: samples 10..14 fly the answer to sample 9, later ones idle
+    assert not rec["idle"][:15].any() and rec["idle"][15:].all()
+    assert (rec["cmd_t_usec"][10:] == rec["t_usec"][9]).all()
+
+
+# --------------------------------------------------------------------------------------------
+# Restarts
+
+
+def _wait_for_step(log: Path, proc, at_least: int, timeout_s: float = 60.0) -> int:
+    """Wait until the simulator's status line says it is past ``at_least`` steps."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        steps = [int(m) for m in re.findall(r"status: step (\d+)/", log.read_text(errors="replace"))]
+        if steps and steps[-1] >= at_least:
+            return steps[-1]
+        if proc.poll() is not None:
+            raise AssertionError(f"simulator exited early: {log.read_text()}")
+        time.sleep(0.05)
+    raise AssertionError(f"the simulator did not reach step {at_least}: {log.read_text()}")
+
+
+def _controller(port: int, f: dict, name: str, extra=()) -> list[str]:
+    return ["-m", "mavdob.cli", "controller", "--connect", f"udpin:127.0.0.1:{port}", "--scenario", "realistic",
+            "--rate", "1000", "--json", str(f[f"{name}.json"]), "--record", str(f[f"{name}.npz"]),
+            "--max-runtime", "120", *extra]
+
+
+def _simulator(port: int, f: dict, name: str, duration: float, extra=()) -> list[str]:
+    return ["-m", "sim_bridge.cli", "--connect", f"udpout:127.0.0.1:{port}", "--scenario", "realistic",
+            "--duration", str(duration), "--json", str(f[f"{name}.json"]), "--record", str(f[f"{name}.npz"]),
+            "--status-every", "0.1", *extra]
+
+
+def _files(tmp_path, names):
+    out = {}
+    for n in names:
+        for ext in ("json", "npz", "log"):
+            out[f"{n}.{ext}"] = tmp_path / f"{n}.{ext}"
+    return out
+
+
+def test_controller_killed_mid_flight_and_restarted_the_simulator_flies_on(tmp_path):
+    port = free_udp_port()
+    f = _files(tmp_path, ("ctl1", "ctl2", "sim"))
+    procs = []
+    try:
+        ctl1 = spawn(_controller(port, f, "ctl1"), f["ctl1.log"])
+        procs.append(ctl1)
+        wait_bound(port, ctl1, f["ctl1.log"])
+        sim = spawn(_simulator(port, f, "sim", 4.0, ["--reply-timeout", "30"]), f["sim.log"])
+        procs.append(sim)
+        _wait_for_step(f["sim.log"], sim, 300)
+        ctl1.send_signal(signal.SIGKILL)
+        ctl1.wait(10)
+        killed_at = _wait_for_step(f["sim.log"], sim, 0)
+        time.sleep(2.6)  # longer than the 2 s after which the simulator declares its peer lost
+        assert sim.poll() is None  # the simulator waits (lockstep), re-sending the current sample
+        ctl2 = spawn(_controller(port, f, "ctl2"), f["ctl2.log"])
+        procs.append(ctl2)
+        sim_rc = sim.wait(timeout=90)
+        ctl2_rc = stop(ctl2)
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait(5)
+    assert sim_rc == 0, f["sim.log"].read_text()
+    assert ctl2_rc == 0, f["ctl2.log"].read_text()
+    s = json.loads(f["sim.json"].read_text())
+    assert s["status"] == "completed" and s["steps"] == 4000 and s["timeouts"] == 0
+    peer = s["link"]["peer"]
+    assert peer["lost"] >= 1 and peer["back"] >= 1 and peer["longest_silence_s"] >= 2.6
+    log = f["sim.log"].read_text()
+    assert "lost: nothing accepted" in log and "back after" in log
+    c2 = json.loads(f["ctl2.json"].read_text())
+    assert c2["first_sample_usec"] > killed_at * 1000  # the new controller joined mid-flight
+    assert c2["counters"]["core_updates"] == c2["counters"]["samples"] - c2["counters"]["duplicates"]
+    truth = np.load(f["sim.npz"])
+    np.testing.assert_array_equal(truth["cmd_t_usec"], truth["t_usec"])  # no step without its answer
+    assert np.abs(truth["pos_nwu"] - truth["setpoint_nwu"]).max() < 0.2
+
+
+def test_simulator_killed_mid_flight_and_restarted_the_controller_starts_a_new_session(tmp_path):
+    port = free_udp_port()
+    f = _files(tmp_path, ("ctl", "sim1", "sim2"))
+    procs = []
+    try:
+        ctl = spawn(_controller(port, f, "ctl", ["--link-timeout", "20", "--status-every", "0.5"]), f["ctl.log"])
+        procs.append(ctl)
+        wait_bound(port, ctl, f["ctl.log"])
+        sim1 = spawn(_simulator(port, f, "sim1", 4.0), f["sim1.log"])
+        procs.append(sim1)
+        _wait_for_step(f["sim1.log"], sim1, 300)
+        sim1.send_signal(signal.SIGKILL)
+        sim1.wait(10)
+        time.sleep(2.6)  # the controller declares its peer lost after 2 s
+        sim2 = spawn(_simulator(port, f, "sim2", 1.0), f["sim2.log"])
+        procs.append(sim2)
+        sim2_rc = sim2.wait(timeout=90)
+        assert ctl.poll() is None  # the controller survived it all
+        ctl_rc = stop(ctl)
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait(5)
+    assert sim2_rc == 0, f["sim2.log"].read_text()
+    assert ctl_rc == 0, f["ctl.log"].read_text()
+    s2 = json.loads(f["sim2.json"].read_text())
+    assert s2["status"] == "completed" and s2["steps"] == 1000 and s2["timeouts"] == 0
+    c = json.loads(f["ctl.json"].read_text())
+    link = c["link"]
+    assert link["notes"]["new_session"] == 1 and c["counters"]["session_resets"] == 1
+    assert link["peer"]["lost"] == 1 and link["peer"]["back"] == 1 and link["peer"]["sessions"] == 2
+    assert link["dropped"]["time_backwards"] == 0  # the restart was recognised, not taken for old data
+    log = f["ctl.log"].read_text()
+    assert "lost: nothing accepted" in log and "new session" in log
+    rec = np.load(f["ctl.npz"])
+    second = rec["session"] == 1
+    assert rec["t_usec"][second][0] == 1 and second.sum() == 1000  # the new session from its first sample
+    assert rec["core_updated"][second].sum() == 1000  # sample 0 too: its ATTITUDE came before it
+    truth = np.load(f["sim2.npz"])
+    assert np.abs(truth["pos_nwu"] - truth["setpoint_nwu"]).max() < 0.1

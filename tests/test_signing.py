@@ -1,0 +1,232 @@
+"""MAVLink 2 signing on both processes (mavdob/signing.py, through pymavlink): the key file, and over
+real UDP: unsigned, wrongly signed and replayed messages are dropped and counted, correctly signed
+ones fly.  pymavlink does every signature; the test's frames come from pymavlink's packer."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+
+import numpy as np
+import pytest
+
+from mavdob import guard as G
+from mavdob import signing
+from test_guard import (ControllerHarness, Relay, SimHarness, free_udp_port, pack, packer, spawn, stop,
+                        wait_bound)
+
+KEY = bytes(range(32))
+OTHER_KEY = bytes(range(1, 33))
+
+
+# --------------------------------------------------------------------------------------------
+# The key file
+
+
+def test_key_file_formats(tmp_path):
+    raw = tmp_path / "raw.key"
+    raw.write_bytes(KEY)
+    hexf = tmp_path / "hex.key"
+    hexf.write_text(KEY.hex().upper() + "\n")
+    phrase = tmp_path / "phrase.key"
+    phrase.write_text("correct horse battery staple\n")
+    for p in (raw, hexf, phrase):
+        p.chmod(0o600)
+    assert signing.load_key(raw) == KEY
+    assert signing.load_key(hexf) == KEY
+    # a passphrase: sha256 of its text, as MAVProxy's "signing setup" derives the key
+    assert signing.load_key(phrase) == hashlib.sha256(b"correct horse battery staple").digest()
+    assert signing.passphrase_key("correct horse battery staple") == signing.load_key(phrase)
+
+
+def test_key_file_errors_and_warning(tmp_path):
+    empty = tmp_path / "empty.key"
+    empty.write_bytes(b"  \n")
+    empty.chmod(0o600)
+    with pytest.raises(signing.KeyFileError, match="empty"):
+        signing.load_key(empty)
+    with pytest.raises(signing.KeyFileError, match="cannot read"):
+        signing.load_key(tmp_path / "missing.key")
+    for not_a_file in (tmp_path, "/dev/null"):
+        with pytest.raises(signing.KeyFileError, match="not a regular file"):
+            signing.load_key(not_a_file)
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)
+    with pytest.raises(signing.KeyFileError, match="not a regular file"):  # and without waiting for a writer
+        signing.load_key(fifo)
+    loose = tmp_path / "loose.key"
+    loose.write_bytes(KEY)
+    loose.chmod(0o644)
+    warnings = []
+    assert signing.load_key(loose, warn=warnings.append) == KEY
+    assert warnings and "other users" in warnings[0]
+
+
+@pytest.mark.parametrize("command", [["controller"], None])
+def test_bad_key_file_exits_2_before_opening_a_socket(command, tmp_path, capsys):
+    port = free_udp_port()
+    argv = ["--connect", f"udpin:127.0.0.1:{port}", "--signing-key", str(tmp_path / "missing.key")]
+    if command:
+        from mavdob.cli import main
+
+        rc = main([*command, *argv])
+    else:
+        from sim_bridge.cli import main
+
+        rc = main(argv)
+    assert rc == 2
+    assert "signing key" in capsys.readouterr().err
+    with open("/proc/net/udp") as fh:  # nothing was bound on the port
+        assert not any(int(line.split()[1].split(":")[1], 16) == port for line in list(fh)[1:])
+
+
+# --------------------------------------------------------------------------------------------
+# The controller side, over UDP
+
+
+@pytest.fixture
+def signed_ctl():
+    h = ControllerHarness(key=KEY)
+    try:
+        yield h
+    finally:
+        h.close()
+
+
+def test_controller_accepts_only_messages_signed_with_its_key(signed_ctl):
+    h = signed_ctl
+    reply = h.step(0)
+    assert reply.get_signed()  # and it signs what it sends (checked by the test's parser with KEY)
+    h.send(*h.bundle(1, packer(1, 200)))  # unsigned
+    h.send(*h.bundle(1, packer(1, 200, OTHER_KEY, link_id=2)))  # signed with another key
+    h.send(pack(packer(1, 200), h.bundle_msgs(1)[-1], mavlink1=True))  # MAVLink 1 cannot be signed at all
+    assert h.collect(0.2) == []  # none is answered
+    assert h.dropped(G.UNSIGNED) == 3 and h.dropped(G.BAD_SIGNATURE) == 3 and h.dropped(G.MAVLINK1) == 1
+    assert h.step(1).time_usec == h.t(1)
+    assert h.node.counters.core_updates == 2
+    s = h.guard.summary()["signing"]
+    assert s["enabled"] and s["good_signatures"] >= 6
+
+
+def test_controller_rejects_replayed_signed_messages(signed_ctl):
+    h = signed_ctl
+    captured = h.bundle(0)
+    h.send(*captured)
+    h.answer_to(h.t(0))
+    h.step(1)
+    h.send(*captured)  # exactly the bytes accepted earlier: their signing timestamps are old
+    assert h.collect(0.2) == []
+    assert h.dropped(G.REPLAYED_SIGNATURE) == len(captured)
+    assert h.dropped(G.TIME_BACKWARDS) == 0  # stopped by the signature's timestamp, before any time check
+    h.step(2)
+
+
+def test_forged_future_timestamp_does_not_lock_out_the_real_sender(signed_ctl):
+    """pymavlink records a stream's timestamp before it checks the signature; the guard undoes that
+    for a failed check, so a forgery with a far-future timestamp cannot make genuine messages look old."""
+    h = signed_ctl
+    h.step(0)
+    forger = packer(1, 200, OTHER_KEY, link_id=signing.SIMULATOR_LINK_ID)  # the real stream's link id
+    forger.signing.timestamp = 2**47
+    h.send(*h.bundle(1, forger))
+    h.step(1)  # the genuine sample 1, right after the forgery, is accepted and answered
+    assert h.dropped(G.BAD_SIGNATURE) == 3
+    assert h.dropped(G.REPLAYED_SIGNATURE) == 0
+
+
+def test_new_stream_a_minute_behind_is_refused(signed_ctl):
+    h = signed_ctl
+    h.step(0)
+    stale = packer(1, 200, KEY, link_id=9)  # right key, a stream never seen, stamped 2 minutes ago
+    stale.signing.timestamp -= 2 * 60 * 100_000
+    h.send(*h.bundle(1, stale))
+    h.step(1)
+    assert h.dropped(G.REPLAYED_SIGNATURE) == 3
+
+
+# --------------------------------------------------------------------------------------------
+# The simulator side, over UDP
+
+
+def test_simulator_takes_rotor_commands_only_signed_with_its_key():
+    h = SimHarness(key=KEY)
+    try:
+        s0 = h.recv()
+        assert s0.get_signed()
+        h.send(pack(packer(1, 1), _answer(h, s0)))  # unsigned
+        h.send(pack(packer(1, 1, OTHER_KEY, link_id=1), _answer(h, s0)))  # another key
+        good = h.answer(s0.time_usec)
+        h.send(good)
+        s1 = h.recv()
+        assert s1.time_usec == s0.time_usec + h.dt_us
+        h.send(good)  # replayed: the answer to sample 0, signed, sent again
+        h.send(h.answer(s1.time_usec))
+        h.recv()
+        assert h.dropped(G.UNSIGNED) == 1 and h.dropped(G.BAD_SIGNATURE) == 1 and h.dropped(G.REPLAYED_SIGNATURE) == 1
+        assert h.bridge.counters.stale_replies == 0  # the replay never reached the bridge
+    finally:
+        h.close()
+
+
+def _answer(h, sample):
+    from mavdob import link
+
+    return link.encode_actuator_controls(sample.time_usec, h.hover, h.vehicle)
+
+
+# --------------------------------------------------------------------------------------------
+# Both processes, signed, with a replay attack in the middle
+
+
+def test_signed_flight_between_the_two_processes_survives_a_replay_attack(tmp_path):
+    """mavdob-sim -> relay -> mavdob controller, both with the same key file.  The relay passes
+    everything, and also re-injects a sensor datagram captured early in the flight to the
+    controller, and an early answer to the simulator.  Both are refused as replays, and the flight
+    completes."""
+    key_file = tmp_path / "link.key"
+    key_file.write_bytes(os.urandom(32))
+    key_file.chmod(0o600)
+    ctl_port = free_udp_port()
+    captured = {"forward": [], "back": []}
+
+    def hook(direction, data, relay):
+        n = relay.counts[direction]
+        if n <= 5:
+            captured[direction].append(data)
+        out = [data]
+        if n in (300, 700):  # mid-flight: send an old datagram again, just before the current one
+            out = [captured[direction][1 if n == 300 else 2], data]
+        return out
+
+    relay = Relay(ctl_port, hook)
+    files = {k: tmp_path / k for k in ("ctl.json", "sim.json", "ctl.log", "sim.log", "sim.npz")}
+    ctl = spawn(["-m", "mavdob.cli", "controller", "--connect", f"udpin:127.0.0.1:{ctl_port}", "--scenario", "realistic",
+                 "--rate", "1000", "--signing-key", str(key_file), "--json", str(files["ctl.json"]), "--max-runtime", "90"],
+                files["ctl.log"])
+    sim = None
+    try:
+        wait_bound(ctl_port, ctl, files["ctl.log"])
+        sim = spawn(["-m", "sim_bridge.cli", "--connect", f"udpout:127.0.0.1:{relay.port}", "--scenario", "realistic",
+                     "--duration", "1.0", "--signing-key", str(key_file), "--json", str(files["sim.json"]),
+                     "--record", str(files["sim.npz"]), "--reply-timeout", "10"], files["sim.log"])
+        sim_rc = sim.wait(timeout=90)
+        ctl_rc = stop(ctl)
+    finally:
+        for p in (ctl, sim):
+            if p is not None and p.poll() is None:
+                p.kill()
+                p.wait(5)
+        relay.close()
+    assert sim_rc == 0, files["sim.log"].read_text()
+    assert ctl_rc == 0, files["ctl.log"].read_text()
+    s, c = json.loads(files["sim.json"].read_text()), json.loads(files["ctl.json"].read_text())
+    assert s["status"] == "completed" and s["steps"] == 1000
+    for side in (s["link"], c["link"]):
+        assert side["signing"]["enabled"]
+        assert side["dropped"]["replayed_signature"] == 2, side["dropped"]
+        assert side["dropped_total"] == 2
+    assert c["counters"]["core_updates"] >= 999
+    rec = np.load(files["sim.npz"])
+    assert np.abs(rec["pos_nwu"] - rec["setpoint_nwu"]).max() < 0.1
+    np.testing.assert_array_equal(rec["cmd_t_usec"], rec["t_usec"])  # every step flew its own answer
