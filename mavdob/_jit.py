@@ -1,0 +1,106 @@
+"""The project's one JIT decorator, ``jit``: numba's nopython compiler when numba imports, else nothing.
+
+The per-step numerics (plant, sensors, disturbance, observers, controller, mixer) are module-level
+functions of floats and float64 arrays decorated with ``@jit``.  numba compiles that same Python,
+so the equations exist once, readable beside the paper.  Without numba (or with the standard
+switch NUMBA_DISABLE_JIT=1, handy for pdb) they run as the plain Python they are: the same results
+to rounding, about ten times slower.
+
+Conventions that keep the compiled code cheap to call and quick to load:
+  - arguments are floats, bools and float64 arrays only (one compiled signature per kernel);
+  - results are floats, bools or tuples of floats; arrays come back through ``out`` arguments
+    that the caller allocates (returning a new array from compiled code costs more than the
+    arithmetic here);
+  - fastmath=False: IEEE arithmetic, so compiled and plain Python agree to rounding;
+  - matrix-vector products through ``matvec``, not ``@``: in compiled code ``@`` calls BLAS, whose
+    call costs several times the arithmetic of our 3x3 to 42x45 products.
+
+Cache: compiled kernels are kept on disk (cache=True), so only the first run on a machine compiles.
+numba checks a cached kernel against its own file only, not against the files of the kernels it
+calls (a documented limitation), and our kernels call across modules (the controller core calls
+the observers', the controller's and the mixer's).  So the cache lives in a directory named after
+a hash of every file that defines kernels (KERNEL_SOURCES): an edit to any of them starts a fresh
+cache instead of running stale machine code.  Old directories under __pycache__ can be deleted.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+from pathlib import Path
+
+import numpy as np
+
+# Every file with a @jit function, relative to the directory that holds the two packages.
+KERNEL_SOURCES = (
+    "mavdob/_jit.py",
+    "mavdob/frames.py",
+    "mavdob/filters.py",
+    "mavdob/controller.py",
+    "mavdob/mixer.py",
+    "mavdob/core.py",
+    "sim_bridge/model.py",
+    "sim_bridge/disturbances.py",
+    "sim_bridge/sensors.py",
+    "sim_bridge/simulator.py",
+)
+_ROOT = Path(__file__).resolve().parent.parent
+_SOURCES = {(_ROOT / s).resolve() for s in KERNEL_SOURCES}
+
+try:
+    import numba
+except ImportError:  # pragma: no cover - exercised only on machines without numba
+    numba = None
+
+
+def _fingerprint() -> str:
+    h = hashlib.sha256()
+    for s in KERNEL_SOURCES:
+        p = _ROOT / s
+        h.update(s.encode())
+        h.update(p.read_bytes() if p.exists() else b"")
+    return h.hexdigest()[:16]
+
+
+_CACHE_DIR = str(_ROOT / "mavdob" / "__pycache__" / f"numba-{_fingerprint()}")
+
+
+@contextlib.contextmanager
+def _cache_dir():
+    """numba reads CACHE_DIR when a kernel is decorated; set it for our kernels only."""
+    saved = numba.config.CACHE_DIR
+    numba.config.CACHE_DIR = _CACHE_DIR
+    try:
+        yield
+    finally:
+        numba.config.CACHE_DIR = saved
+
+
+def jit(fn):
+    """Compile ``fn`` with numba (nopython, cached, IEEE arithmetic); the identity without numba.
+
+    The compiled kernel keeps the plain function as ``fn.py_func``."""
+    if Path(fn.__code__.co_filename).resolve() not in _SOURCES:
+        raise RuntimeError(f"{fn.__code__.co_filename} defines a kernel: list it in mavdob/_jit.py KERNEL_SOURCES")
+    if numba is None:
+        return fn
+    with _cache_dir():
+        return numba.njit(cache=True, fastmath=False)(fn)
+
+
+def is_compiled(fn) -> bool:
+    """True when ``fn`` is a numba kernel (numba present and the JIT not disabled)."""
+    return hasattr(fn, "py_func")
+
+
+@jit
+def matvec(A, x):
+    """A @ x as a plain loop (see the module docstring).  Column by column, so that a column-major A
+    is read in memory order and the rows are summed side by side; each y[i] still adds its terms
+    in the order of j, as a dot product does."""
+    y = np.zeros(A.shape[0])
+    for j in range(A.shape[1]):
+        xj = x[j]
+        for i in range(A.shape[0]):
+            y[i] += A[i, j] * xj
+    return y
