@@ -25,6 +25,8 @@ from scipy import signal
 from scipy.linalg import block_diag
 from scipy.optimize import least_squares
 
+from ._jit import jit, matvec
+
 BAND_RATIO_MIN = 1.02  # narrower bands than this have almost no gain: (rho^2-1)/(rho^2+1) < 0.02
 BAND_RATIO_MAX = 4.0
 
@@ -155,9 +157,20 @@ def high_frequency_gain(q: StateSpace) -> float:
     return float((q.C @ q.B)[0, 0])
 
 
+@jit
+def filter_step(M: np.ndarray, x: np.ndarray, u: np.ndarray, y: np.ndarray) -> None:
+    """One sample of x[k+1] = Ad x[k] + Bd u[k], y[k] = Cd x[k] + Dd u[k] as one product:
+    (y[k], x[k+1]) = M (x[k], u[k]) with M = [[Cd, Dd], [Ad, Bd]].  Writes y, updates x in place."""
+    z = matvec(M, np.concatenate((x, u)))
+    y[:] = z[: y.size]
+    x[:] = z[y.size :]
+
+
 @dataclass
 class DiscreteFilter:
-    """A streaming discrete multi-input multi-output filter x[k+1] = Ad x[k] + Bd u[k], y = Cd x + Dd u."""
+    """A streaming discrete multi-input multi-output filter x[k+1] = Ad x[k] + Bd u[k], y = Cd x + Dd u.
+
+    The state ``x`` is updated in place (callers may hold on to it)."""
 
     Ad: np.ndarray
     Bd: np.ndarray
@@ -167,6 +180,8 @@ class DiscreteFilter:
 
     def __post_init__(self):
         self.x = np.zeros(self.Ad.shape[0])
+        # Column-major: filter_step's product then runs through memory in order.
+        self.M = np.asfortranarray(np.block([[self.Cd, self.Dd], [self.Ad, self.Bd]]), dtype=float)
 
     @classmethod
     def from_continuous(cls, sys: StateSpace, dt_s: float, method: str = "bilinear") -> "DiscreteFilter":
@@ -179,8 +194,8 @@ class DiscreteFilter:
 
     def step(self, u: np.ndarray) -> np.ndarray:
         """Advance one sample with input u; returns y[k] = Cd x[k] + Dd u[k]."""
-        y = self.Cd @ self.x + self.Dd @ u
-        self.x = self.Ad @ self.x + self.Bd @ u
+        y = np.empty(self.Cd.shape[0])
+        filter_step(self.M, self.x, np.asarray(u, dtype=float), y)
         return y
 
     def freqresp(self, w_rad_s, out: int = 0, inp: int = 0) -> np.ndarray:

@@ -65,6 +65,17 @@ class AccelerationDOB:
         return self.estimate_m_s2
 
 
+def velocity_dob_system(q: StateSpace) -> StateSpace:
+    """Eq. (33) for one axis: the two-input system [s Q(s), -Q(s)] acting on [omega, U/I].
+
+    One copy of Q's state suffices: with Q = C (sI - A)^-1 B strictly proper,
+    s Q = C B + C (sI - A)^-1 A B, so xi' = A xi + [A B, -B] [omega; U/I], y = C xi + [C B, 0] [omega; U/I]
+    (half the state of running s Q and Q side by side, the same transfer functions)."""
+    if np.any(q.D != 0):
+        raise ValueError("s*Q(s) is improper unless Q is strictly proper")
+    return StateSpace(q.A, np.hstack([q.A @ q.B, -q.B]), q.C, np.hstack([q.C @ q.B, np.zeros_like(q.D)]))
+
+
 class VelocityDOB:
     """VbDOB of the attitude loop: estimates tau_phi, tau_theta, tau_psi (rad/s^2, body), eq. (33)."""
 
@@ -74,16 +85,7 @@ class VelocityDOB:
         if qs[0] is None:
             self.filter = None
         else:
-            # Per axis a two-input system [s Q(s), -Q(s)] acting on [omega, U/I].
-            parts = []
-            for q in qs:
-                dq = q.derivative()
-                A = np.block([[q.A, np.zeros_like(q.A)], [np.zeros_like(q.A), q.A]])
-                B = np.block([[q.B, np.zeros_like(q.B)], [np.zeros_like(q.B), q.B]])
-                C = np.hstack([dq.C, -q.C])
-                D = np.hstack([dq.D, np.zeros_like(q.D)])
-                parts.append(StateSpace(A, B, C, D))
-            sys = stack(parts)
+            sys = stack([velocity_dob_system(q) for q in qs])
             # Reorder inputs from (p, U2/Ixx, q, U3/Iyy, r, U4/Izz) to (p, q, r, U2/Ixx, U3/Iyy, U4/Izz).
             order = [0, 2, 4, 1, 3, 5]
             sys = StateSpace(sys.A, sys.B[:, order], sys.C, sys.D[:, order])
@@ -95,3 +97,10 @@ class VelocityDOB:
         if self.filter is not None:
             self.estimate_rad_s2 = self.filter.step(np.concatenate([omega_body_rad_s, angular_accel_cmd_rad_s2]))
         return self.estimate_rad_s2
+
+
+def filter_arrays(dob: AccelerationDOB | VelocityDOB, inputs: int) -> tuple[np.ndarray, np.ndarray]:
+    """(M, x) of ``filter_step`` for an observer; "none" is a filter with no state and zero output."""
+    if dob.filter is None:
+        return np.zeros((3, inputs)), np.zeros(0)
+    return dob.filter.M, dob.filter.x

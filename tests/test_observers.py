@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from mavdob.config import load_scenario
-from mavdob.observers import AccelerationDOB, VelocityDOB
+from mavdob.filters import StateSpace
+from mavdob.observers import AccelerationDOB, VelocityDOB, q_filter, velocity_dob_system
 
 DT = 1e-3
 SPEC = load_scenario("paper").observers  # the paper scenario's Q filters
@@ -82,3 +83,16 @@ def test_no_observer_estimates_nothing():
 def test_unknown_observer_is_refused_with_the_allowed_names():
     with pytest.raises(ValueError, match="allowed: none, conventional, proposed"):
         AccelerationDOB("fancy", SPEC, DT)
+
+
+@pytest.mark.parametrize("kind", ["conventional", "proposed"])
+def test_vbdob_with_one_copy_of_q_is_s_q_and_minus_q(kind):
+    """Eq. (33) realised on one copy of Q's state has the transfer functions s Q(s) and -Q(s)."""
+    q = q_filter(kind, SPEC, "phi")
+    sys = velocity_dob_system(q)
+    assert sys.order == q.order
+    w = np.logspace(-1, 3.5, 60)
+    from_omega = StateSpace(sys.A, sys.B[:, [0]], sys.C, sys.D[:, [0]]).freqresp(w)
+    from_u = StateSpace(sys.A, sys.B[:, [1]], sys.C, sys.D[:, [1]]).freqresp(w)
+    assert np.allclose(from_omega, 1j * w * q.freqresp(w), rtol=1e-9, atol=1e-12)
+    assert np.allclose(from_u, -q.freqresp(w), rtol=1e-9, atol=1e-12)
