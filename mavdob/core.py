@@ -11,11 +11,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ._jit import jit, matvec
 from .config import ObserverSpec, Scenario
-from .controller import AttitudeController, PositionController
+from .controller import AttitudeController, PositionController, attitude_law, command_filter_step, position_law
+from .filters import filter_step
 from .frames import rotation_zyx
-from .mixer import Mixer
-from .observers import AccelerationDOB, VelocityDOB
+from .mixer import Mixer, mix
+from .observers import AccelerationDOB, VelocityDOB, filter_arrays
 from .params import ControllerParams, VehicleParams
 from .signals import Measurement, RotorCommand
 
@@ -54,9 +56,19 @@ class ControllerCore:
         self.position = PositionController(controller, nominal.mass_kg, self.g)
         self.attitude = AttitudeController(controller, nominal.inertia_kg_m2, dt_s)
         self.mixer = Mixer(nominal)
+        # The commands applied during the last period; update() rewrites them in place.
         self.mu_applied = np.zeros(3)
         self.ang_acc_applied = np.zeros(3)
         self.telemetry = CoreTelemetry()
+        # What core_step needs besides the measurement: constants, and state arrays that it
+        # advances in place (so these references stay valid).
+        cf = self.attitude.command_filter
+        self._kernel_args = (
+            self.g, self.inertia, self.setpoint_m, self.position.constants, self.attitude.constants,
+            *filter_arrays(self.abdob, 3), *filter_arrays(self.vbdob, 6), cf.coeffs, cf.state,
+            self.mixer.A, self.mixer.A_inv, self.mixer.w2_min, self.mixer.w2_max,
+            self.mu_applied, self.ang_acc_applied,
+        )
 
     @classmethod
     def from_scenario(cls, scenario: Scenario, observer: str, dt_s: float | None = None) -> "ControllerCore":
@@ -71,30 +83,54 @@ class ControllerCore:
         )
 
     def update(self, m: Measurement) -> RotorCommand:
-        """One control period: observers, position loop, attitude loop, mixer."""
-        R = rotation_zyx(*m.euler_rad)
-        # Measured world acceleration from the specific force: a = R f + (0, 0, -g).
-        accel_world = R @ m.specific_force_body_m_s2
-        accel_world[2] -= self.g
-        f_hat = self.abdob.update(accel_world, self.mu_applied)
-        tau_hat = self.vbdob.update(m.omega_body_rad_s, self.ang_acc_applied)
-
-        zero = np.zeros(3)
-        mu, u1, phi_d, theta_d = self.position.update(m.pos_world_m, m.vel_world_m_s, self.setpoint_m, zero, zero, f_hat)
-        torques, euler_d = self.attitude.update(m.euler_rad, m.omega_body_rad_s, phi_d, theta_d, tau_hat)
-        u_demand = np.array([u1, torques[0], torques[1], torques[2]])
-        cmd = self.mixer.mix(u_demand)
-
-        # What was really applied, for the observers' next sample: the thrust the mixer granted
-        # scales mu's thrust vector; the torques it granted divided by the nominal inertia.
-        thrust_ratio = cmd.u_achieved[0] / u1
-        self.mu_applied = mu.copy()
-        self.mu_applied[2] += self.g
-        self.mu_applied *= thrust_ratio
-        self.mu_applied[2] -= self.g
-        self.ang_acc_applied = cmd.u_achieved[1:] / self.inertia
-
+        """One control period: observers, position loop, attitude loop, mixer (``core_step``)."""
+        cf = self.attitude.command_filter
+        f_hat, tau_hat, euler_d = np.empty(3), np.empty(3), np.empty(3)
+        u_demand, omega, u_achieved = np.empty(4), np.empty(4), np.empty(4)
+        f64 = np.asarray  # no copy for the float64 arrays that the sensors and the link produce
+        saturated = core_step(
+            f64(m.specific_force_body_m_s2, dtype=float), f64(m.omega_body_rad_s, dtype=float),
+            f64(m.euler_rad, dtype=float), f64(m.pos_world_m, dtype=float), f64(m.vel_world_m_s, dtype=float),
+            *self._kernel_args, not cf.initialised, f_hat, tau_hat, euler_d, u_demand, omega, u_achieved,
+        )
+        cf.initialised = True
+        self.abdob.estimate_m_s2, self.vbdob.estimate_rad_s2 = f_hat, tau_hat
         t = self.telemetry
         t.f_hat_m_s2, t.tau_hat_rad_s2, t.euler_d_rad = f_hat, tau_hat, euler_d
-        t.u_demand, t.saturated = u_demand, cmd.saturated
-        return cmd
+        t.u_demand, t.saturated = u_demand, saturated
+        return RotorCommand(omega_rad_s=omega, u_achieved=u_achieved, saturated=saturated)
+
+
+@jit
+def core_step(
+    f_body, omega_body, euler, pos, vel,  # the measurement
+    g, inertia, setpoint, position_c, attitude_c, abdob_M, abdob_x, vbdob_M, vbdob_x, cf_coeffs, cf_state,
+    mix_A, mix_A_inv, w2_min, w2_max, mu_applied, ang_acc_applied, cf_initialise,  # the core (see __init__)
+    f_hat, tau_hat, euler_d, u_demand, omega_cmd, u_achieved,  # written
+) -> bool:
+    """ControllerCore.update in compiled code: the same observers, laws and mixer that the classes
+    call, in one call from Python.  Advances the filters' states and the applied commands in place;
+    returns True when the mixer cut the demand."""
+    # Measured world acceleration from the specific force: a = R f + (0, 0, -g).
+    accel_world = matvec(rotation_zyx(euler[0], euler[1], euler[2]), f_body)
+    accel_world[2] -= g
+    filter_step(abdob_M, abdob_x, accel_world - mu_applied, f_hat)  # AbDOB, eq. (26)
+    filter_step(vbdob_M, vbdob_x, np.concatenate((omega_body, ang_acc_applied)), tau_hat)  # VbDOB, eq. (33)
+
+    zero, mu = np.zeros(3), np.empty(3)
+    u1, phi_d, theta_d = position_law(pos, vel, setpoint, zero, zero, f_hat, position_c, mu)
+    desired = np.empty((3, 2))
+    command_filter_step(np.array([phi_d, theta_d]), cf_coeffs, cf_state, cf_initialise, desired)
+    u_demand[0] = u1
+    attitude_law(euler, omega_body, desired, tau_hat, attitude_c, euler_d, u_demand[1:])
+    saturated = mix(u_demand, mix_A, mix_A_inv, w2_min, w2_max, omega_cmd, u_achieved)
+
+    # What was really applied, for the observers' next sample: the thrust the mixer granted
+    # scales mu's thrust vector; the torques it granted divided by the nominal inertia.
+    thrust_ratio = u_achieved[0] / u1
+    mu_applied[:] = mu
+    mu_applied[2] += g
+    mu_applied *= thrust_ratio
+    mu_applied[2] -= g
+    ang_acc_applied[:] = u_achieved[1:] / inertia
+    return saturated

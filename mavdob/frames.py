@@ -15,6 +15,8 @@ import math
 
 import numpy as np
 
+from ._jit import jit
+
 
 def flip_yz(v) -> np.ndarray:
     """(x, y, z) -> (x, -y, -z): NWU <-> NED for world vectors, FLU <-> FRD for body vectors."""
@@ -31,11 +33,13 @@ def euler_nwu_to_ned(euler_rad) -> np.ndarray:
 euler_ned_to_nwu = euler_nwu_to_ned
 
 
+@jit
 def wrap_pi(angle_rad: float) -> float:
-    """Wrap an angle to [-pi, pi)."""
+    """Wrap an angle (or an array of angles) to [-pi, pi)."""
     return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
 
 
+@jit
 def rotation_zyx(phi: float, theta: float, psi: float) -> np.ndarray:
     """Body-to-world rotation R = Rz(psi) Ry(theta) Rx(phi).  Its third column is eq. (9)'s thrust
     direction (with the sphi*cpsi of eq. (21) in the second row, see ERRATA.md)."""

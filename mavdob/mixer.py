@@ -16,11 +16,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from ._jit import jit, matvec
 from .airframe import allocation_matrix
 from .params import VehicleParams
 from .signals import RotorCommand
 
 
+@jit
 def _largest_scale(base: np.ndarray, direction: np.ndarray, lo: float, hi: float) -> float:
     """Largest s in [0, 1] with lo <= base + s*direction <= hi for every rotor (0 if none)."""
     s = 1.0
@@ -32,13 +34,38 @@ def _largest_scale(base: np.ndarray, direction: np.ndarray, lo: float, hi: float
     return max(0.0, s)
 
 
+@jit
+def mix(u: np.ndarray, A: np.ndarray, A_inv: np.ndarray, lo: float, hi: float, omega: np.ndarray,
+        u_achieved: np.ndarray) -> bool:
+    """Rotor speeds for a demanded (U1, U2, U3, U4), with the priority of the module docstring.
+
+    lo, hi: bounds on the signed squares w|w|.  Writes omega (rad/s) and the (U1..U4) they achieve,
+    eq. (10); returns True when the demand had to be cut."""
+    cols = A_inv
+    w2 = matvec(cols, u)
+    saturated = bool(np.any(w2 < lo) or np.any(w2 > hi))
+    if saturated:
+        c0 = cols[0, 0]  # every rotor carries U1/(4b): the first column of A^-1 is uniform
+        d_rp = cols[:, 1] * u[1] + cols[:, 2] * u[2]
+        span = d_rp.max() - d_rp.min()
+        if span > hi - lo:
+            d_rp = d_rp * ((hi - lo) / span)
+        u1 = min(max(u[0], (lo - d_rp.min()) / c0), (hi - d_rp.max()) / c0)
+        w2_rp = c0 * u1 + d_rp
+        d_y = cols[:, 3] * u[3]
+        w2 = np.minimum(np.maximum(w2_rp + _largest_scale(w2_rp, d_y, lo, hi) * d_y, lo), hi)
+    omega[:] = np.sign(w2) * np.sqrt(np.abs(w2))
+    u_achieved[:] = matvec(A, w2)
+    return saturated
+
+
 class Mixer:
     """(U1 [N], U2, U3, U4 [N m]) -> rotor speeds (rad/s) for one airframe."""
 
     def __init__(self, vehicle: VehicleParams):
         self.vehicle = vehicle
         self.A = allocation_matrix(vehicle)
-        self.A_inv = np.linalg.inv(self.A)
+        self.A_inv = np.ascontiguousarray(np.linalg.inv(self.A))
         # Signed squares: omega_min < 0 means reversible rotors (thrust b w |w|).
         self.w2_min = vehicle.omega_min_rad_s * abs(vehicle.omega_min_rad_s)
         self.w2_max = vehicle.omega_max_rad_s**2
@@ -50,20 +77,6 @@ class Mixer:
 
     def mix(self, u: np.ndarray) -> RotorCommand:
         """Rotor speeds for a demanded (U1, U2, U3, U4), with the priority of the module docstring."""
-        u = np.asarray(u, dtype=float)
-        lo, hi = self.w2_min, self.w2_max
-        cols = self.A_inv
-        w2 = cols @ u
-        saturated = bool(np.any(w2 < lo) or np.any(w2 > hi))
-        if saturated:
-            c0 = cols[0, 0]  # every rotor carries U1/(4b): the first column of A^-1 is uniform
-            d_rp = cols[:, 1:3] @ u[1:3]
-            span = d_rp.max() - d_rp.min()
-            if span > hi - lo:
-                d_rp = d_rp * ((hi - lo) / span)
-            u1 = min(max(u[0], (lo - d_rp.min()) / c0), (hi - d_rp.max()) / c0)
-            w2_rp = c0 * u1 + d_rp
-            d_y = cols[:, 3] * u[3]
-            w2 = np.clip(w2_rp + _largest_scale(w2_rp, d_y, lo, hi) * d_y, lo, hi)
-        omega = np.sign(w2) * np.sqrt(np.abs(w2))
-        return RotorCommand(omega_rad_s=omega, u_achieved=self.A @ w2, saturated=saturated)
+        omega, u_achieved = np.empty(4), np.empty(4)
+        saturated = mix(np.asarray(u, dtype=float), self.A, self.A_inv, self.w2_min, self.w2_max, omega, u_achieved)
+        return RotorCommand(omega_rad_s=omega, u_achieved=u_achieved, saturated=saturated)
