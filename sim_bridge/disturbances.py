@@ -9,8 +9,16 @@ from __future__ import annotations
 
 import numpy as np
 
+from mavdob._jit import jit, matvec
 from mavdob.config import AXES, DisturbanceSpec
 from mavdob.params import VehicleParams
+
+
+@jit
+def periodic(t_s, waves, gains, out) -> None:
+    """Eq. (46)-(47) at time t: out = gains @ sin(w t + phase), waves = rows (w, phase) of the
+    distinct sinusoids, gains (6 x sinusoids) = each axis's amplitude of each."""
+    out[:] = matvec(gains, np.sin(waves[0] * t_s + waves[1]))
 
 
 class PeriodicDisturbance:
@@ -18,6 +26,7 @@ class PeriodicDisturbance:
 
     Where the scenario gives forces and torques (units = "force"), they are divided by the true
     mass and inertia here, so the model always adds accelerations, as eq. (21) and (38)-(40) do.
+    A sinusoid that several axes share (eq. (46) acts on x, y and z alike) is evaluated once.
     """
 
     def __init__(self, spec: DisturbanceSpec, vehicle: VehicleParams):
@@ -28,20 +37,19 @@ class PeriodicDisturbance:
                 "x": vehicle.mass_kg, "y": vehicle.mass_kg, "z": vehicle.mass_kg,
                 "phi": vehicle.ixx_kg_m2, "theta": vehicle.iyy_kg_m2, "psi": vehicle.izz_kg_m2,
             }
-        amp, omega, phase, index = [], [], [], []
-        for i, axis in enumerate(AXES):
-            for term in getattr(spec, axis):
-                amp.append(spec.scale * term.amplitude / divisor[axis])
-                omega.append(2.0 * np.pi * term.frequency_hz)
-                phase.append(term.phase_rad)
-                index.append(i)
-        self.amp = np.array(amp)
-        self.omega = np.array(omega)
-        self.phase = np.array(phase)
-        # (6 x terms) matrix that sums each axis's terms.
-        self.summer = np.zeros((6, len(amp)))
-        self.summer[index, np.arange(len(amp))] = 1.0
-
+        terms = [
+            (i, 2.0 * np.pi * term.frequency_hz, term.phase_rad, spec.scale * term.amplitude / divisor[axis])
+            for i, axis in enumerate(AXES)
+            for term in getattr(spec, axis)
+        ]
+        # Distinct (w, phase) in increasing order: an axis whose terms are listed by increasing
+        # frequency, as eq. (46)-(47) are, is summed in its own order.
+        distinct = sorted({(w, ph) for _, w, ph, _ in terms})
+        column = {wave: j for j, wave in enumerate(distinct)}
+        self.waves = np.array(distinct, dtype=float).reshape(-1, 2).T.copy()
+        self.gains = np.zeros((6, len(distinct)))
+        for i, w, ph, a in terms:
+            self.gains[i, column[(w, ph)]] += a
         self._cache: dict[float, np.ndarray] = {}
 
     def __call__(self, t_s: float) -> np.ndarray:
@@ -51,9 +59,14 @@ class PeriodicDisturbance:
         so the last few values are kept."""
         d = self._cache.get(t_s)
         if d is None:
-            if len(self._cache) > 4:
-                self._cache.clear()
-            d = self.summer @ (self.amp * np.sin(self.omega * t_s + self.phase)) if self.amp.size else np.zeros(6)
-            d.flags.writeable = False
-            self._cache[t_s] = d
+            d = np.empty(6)
+            periodic(float(t_s), self.waves, self.gains, d)
+            self.keep(t_s, d)
         return d
+
+    def keep(self, t_s: float, d: np.ndarray) -> None:
+        """Remember d = D(t_s), computed by ``periodic`` with this object's waves; d becomes read-only."""
+        if len(self._cache) > 4:
+            self._cache.clear()
+        d.flags.writeable = False
+        self._cache[t_s] = d

@@ -30,27 +30,96 @@ import math
 
 import numpy as np
 
+from mavdob._jit import jit
 from mavdob.airframe import allocation_matrix, spin_directions
 from mavdob.params import VehicleParams
 
 N_STATE = 16
 
 
+@jit
+def generalized_forces(w, alloc, spin) -> tuple[float, float, float, float, float]:
+    """Eq. (10) and (8): (U1, U2, U3, U4, Omega) from rotor speeds w; alloc = A of eq. (10), spin = s_i."""
+    w2 = w * np.abs(w)  # signed: a reversible rotor pushes both ways
+    r1, r2, r3, r4 = alloc[0], alloc[1], alloc[2], alloc[3]
+    U1 = r1[0] * w2[0] + r1[1] * w2[1] + r1[2] * w2[2] + r1[3] * w2[3]
+    U2 = r2[0] * w2[0] + r2[1] * w2[1] + r2[2] * w2[2] + r2[3] * w2[3]
+    U3 = r3[0] * w2[0] + r3[1] * w2[1] + r3[2] * w2[2] + r3[3] * w2[3]
+    U4 = r4[0] * w2[0] + r4[1] * w2[1] + r4[2] * w2[2] + r4[3] * w2[3]
+    Om = spin[0] * w[0] + spin[1] * w[1] + spin[2] * w[2] + spin[3] * w[3]
+    return U1, U2, U3, U4, Om
+
+
+@jit
+def derivative(x, omega_cmd, d, c, alloc, spin, out) -> None:
+    """dx/dt (written to out) for state x, rotor commands and disturbance accelerations d (6).
+
+    c: QuadrotorModel.constants = (m, g, Ixx, Iyy, Izz, JT, 1/T_motor or 0 without motor lag)."""
+    m, g, Ixx, Iyy, Izz, JT, k_motor = c[0], c[1], c[2], c[3], c[4], c[5], c[6]
+    phi, theta, psi, p, q, r = x[6], x[7], x[8], x[9], x[10], x[11]
+    U1, U2, U3, U4, Om = generalized_forces(x[12:16], alloc, spin)
+    sf, cf = math.sin(phi), math.cos(phi)
+    st, ct = math.sin(theta), math.cos(theta)
+    sp, cp = math.sin(psi), math.cos(psi)
+    a = U1 / m
+    out[0:3] = x[3:6]
+    # Eq. (21)
+    out[3] = (sp * sf + cp * st * cf) * a + d[0]
+    out[4] = (-cp * sf + sp * st * cf) * a + d[1]
+    out[5] = -g + ct * cf * a + d[2]
+    # Eq. (11)
+    tt = st / ct
+    out[6] = p + sf * tt * q + cf * tt * r
+    out[7] = cf * q - sf * r
+    out[8] = (sf * q + cf * r) / ct
+    # Eq. (38)-(40) with the gyroscopic term of eq. (7)
+    out[9] = (Iyy - Izz) / Ixx * q * r - JT * q * Om / Ixx + U2 / Ixx + d[3]
+    out[10] = (Izz - Ixx) / Iyy * p * r + JT * p * Om / Iyy + U3 / Iyy + d[4]
+    out[11] = (Ixx - Iyy) / Izz * p * q + U4 / Izz + d[5]
+    # Motors: a first-order lag, or (k_motor = 0) rotor speeds that are their commands
+    if k_motor > 0.0:
+        out[12:16] = k_motor * (omega_cmd - x[12:16])
+    else:
+        out[12:16] = 0.0
+
+
+@jit
+def rk4_step(x, omega_cmd, d0, dm, d1, h_s, c, alloc, spin, out) -> None:
+    """Classical RK4 over h with the (clipped) rotor commands held and d = d0, dm, d1 at t, t + h/2, t + h.
+
+    Writes the new state to out."""
+    x0 = x.copy()
+    if not c[6] > 0.0:
+        x0[12:16] = omega_cmd  # no motor lag: the rotors follow their commands at once
+    k1, k2, k3, k4 = np.empty(N_STATE), np.empty(N_STATE), np.empty(N_STATE), np.empty(N_STATE)
+    derivative(x0, omega_cmd, d0, c, alloc, spin, k1)
+    derivative(x0 + 0.5 * h_s * k1, omega_cmd, dm, c, alloc, spin, k2)
+    derivative(x0 + 0.5 * h_s * k2, omega_cmd, dm, c, alloc, spin, k3)
+    derivative(x0 + h_s * k3, omega_cmd, d1, c, alloc, spin, k4)
+    out[:] = x0 + h_s / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+@jit
+def clip(omega_cmd, lo, hi, out) -> None:
+    """Rotor commands held inside [lo, hi] (rad/s)."""
+    for i in range(omega_cmd.size):
+        out[i] = min(max(omega_cmd[i], lo), hi)
+
+
 class QuadrotorModel:
-    """Right-hand side of eq. (1) and an RK4 step."""
+    """Right-hand side of eq. (1) and an RK4 step (the kernels above, with this vehicle's constants)."""
 
     def __init__(self, vehicle: VehicleParams):
         self.v = vehicle
-        A = allocation_matrix(vehicle)
-        self.rows = [tuple(float(c) for c in A[i]) for i in range(4)]
-        self.spin = tuple(float(s) for s in spin_directions(vehicle))
-        self.w_min, self.w_max = vehicle.omega_min_rad_s, vehicle.omega_max_rad_s
+        self.alloc = np.ascontiguousarray(allocation_matrix(vehicle), dtype=float)
+        self.spin = np.array(spin_directions(vehicle), dtype=float)
+        self.w_min, self.w_max = vehicle.omega_min_rad_s, vehicle.omega_max_rad_s  # read at every step
         v = vehicle
-        self.inertial = (v.mass_kg, v.gravity_m_s2, v.ixx_kg_m2, v.iyy_kg_m2, v.izz_kg_m2, v.rotor_inertia_jt)
-        self.coriolis = ((v.iyy_kg_m2 - v.izz_kg_m2) / v.ixx_kg_m2, (v.izz_kg_m2 - v.ixx_kg_m2) / v.iyy_kg_m2,
-                         (v.ixx_kg_m2 - v.iyy_kg_m2) / v.izz_kg_m2)
         self.motor_lag = v.motor_lag
         self.motor_rate = 1.0 / v.motor_time_constant_s
+        # The order the kernels read them in.
+        self.constants = np.array([v.mass_kg, v.gravity_m_s2, v.ixx_kg_m2, v.iyy_kg_m2, v.izz_kg_m2,
+                                   v.rotor_inertia_jt, self.motor_rate if v.motor_lag else 0.0])
 
     def hover_state(self, position_m=(0.0, 0.0, 0.0), euler_rad=(0.0, 0.0, 0.0)) -> np.ndarray:
         """At rest with every rotor at hover speed."""
@@ -61,77 +130,26 @@ class QuadrotorModel:
         return s
 
     def clip_command(self, omega_cmd_rad_s) -> list[float]:
-        lo, hi = self.w_min, self.w_max
-        return [min(max(float(w), lo), hi) for w in omega_cmd_rad_s]
+        out = np.empty(4)
+        clip(np.asarray(omega_cmd_rad_s, dtype=float), float(self.w_min), float(self.w_max), out)
+        return out.tolist()
 
     def generalized_forces(self, w) -> tuple[float, float, float, float, float]:
         """Eq. (10) and (8): (U1, U2, U3, U4, Omega) from rotor speeds."""
-        w2 = [wi * abs(wi) for wi in w]  # signed: a reversible rotor pushes both ways
-        r1, r2, r3, r4 = self.rows
-        U1 = r1[0] * w2[0] + r1[1] * w2[1] + r1[2] * w2[2] + r1[3] * w2[3]
-        U2 = r2[0] * w2[0] + r2[1] * w2[1] + r2[2] * w2[2] + r2[3] * w2[3]
-        U3 = r3[0] * w2[0] + r3[1] * w2[1] + r3[2] * w2[2] + r3[3] * w2[3]
-        U4 = r4[0] * w2[0] + r4[1] * w2[1] + r4[2] * w2[2] + r4[3] * w2[3]
-        s = self.spin
-        Om = s[0] * w[0] + s[1] * w[1] + s[2] * w[2] + s[3] * w[3]
-        return U1, U2, U3, U4, Om
+        return generalized_forces(np.asarray(w, dtype=float), self.alloc, self.spin)
 
     def derivative(self, x, omega_cmd, d) -> list[float]:
         """dx/dt for state x (sequence of 16), rotor commands and disturbance accelerations d (6)."""
-        return self._rhs(x, self.generalized_forces(x[12:16]), omega_cmd, d)
-
-    def _rhs(self, x, forces, omega_cmd, d) -> list[float]:
-        """dx/dt with the generalized forces (U1, U2, U3, U4, Omega) of the rotors already known."""
-        m, g, Ixx, Iyy, Izz, JT = self.inertial
-        kp, kq, kr = self.coriolis
-        phi, theta, psi, p, q, r = x[6], x[7], x[8], x[9], x[10], x[11]
-        U1, U2, U3, U4, Om = forces
-        sf, cf = math.sin(phi), math.cos(phi)
-        st, ct = math.sin(theta), math.cos(theta)
-        sp, cp = math.sin(psi), math.cos(psi)
-        a = U1 / m
-        # Eq. (21)
-        xdd = (sp * sf + cp * st * cf) * a + d[0]
-        ydd = (-cp * sf + sp * st * cf) * a + d[1]
-        zdd = -g + ct * cf * a + d[2]
-        # Eq. (38)-(40) with the gyroscopic term of eq. (7); kp = (Iyy - Izz)/Ixx etc.
-        pd = kp * q * r - JT * q * Om / Ixx + U2 / Ixx + d[3]
-        qd = kq * p * r + JT * p * Om / Iyy + U3 / Iyy + d[4]
-        rd = kr * p * q + U4 / Izz + d[5]
-        # Eq. (11)
-        tt = st / ct
-        phid = p + sf * tt * q + cf * tt * r
-        thetad = cf * q - sf * r
-        psid = (sf * q + cf * r) / ct
-        if self.motor_lag:
-            k = self.motor_rate
-            w = x[12:16]
-            wd = [k * (c - wi) for c, wi in zip(omega_cmd, w)]
-        else:
-            wd = [0.0, 0.0, 0.0, 0.0]
-        return [x[3], x[4], x[5], xdd, ydd, zdd, phid, thetad, psid, pd, qd, rd, *wd]
+        out = np.empty(N_STATE)
+        f64 = np.array  # writable float64 copies: one compiled signature
+        derivative(f64(x, dtype=float), f64(omega_cmd, dtype=float), f64(d, dtype=float), self.constants,
+                   self.alloc, self.spin, out)
+        return out.tolist()
 
     def rk4_step(self, x: np.ndarray, omega_cmd, t_s: float, h_s: float, disturbance) -> np.ndarray:
         """Advance the state by h with the rotor commands held (zero-order hold) and d(t) from ``disturbance``."""
-        cmd = self.clip_command(omega_cmd)
-        x0 = x.tolist()
-        d0, dm, d1 = disturbance(t_s), disturbance(t_s + 0.5 * h_s), disturbance(t_s + h_s)
-        if self.motor_lag:
-            rhs = self.derivative
-        else:
-            # Rotor speeds follow their commands at once: the forces are the same in all four stages.
-            x0[12:16] = cmd
-            forces = self.generalized_forces(cmd)
-
-            def rhs(x, c, d):
-                return self._rhs(x, forces, c, d)
-
-        k1 = rhs(x0, cmd, d0)
-        x1 = [a + 0.5 * h_s * b for a, b in zip(x0, k1)]
-        k2 = rhs(x1, cmd, dm)
-        x2 = [a + 0.5 * h_s * b for a, b in zip(x0, k2)]
-        k3 = rhs(x2, cmd, dm)
-        x3 = [a + h_s * b for a, b in zip(x0, k3)]
-        k4 = rhs(x3, cmd, d1)
-        h6 = h_s / 6.0
-        return np.array([a + h6 * (b1 + 2.0 * b2 + 2.0 * b3 + b4) for a, b1, b2, b3, b4 in zip(x0, k1, k2, k3, k4)])
+        cmd = np.array(self.clip_command(omega_cmd))
+        d0, dm, d1 = (np.array(disturbance(t), dtype=float) for t in (t_s, t_s + 0.5 * h_s, t_s + h_s))
+        out = np.empty(N_STATE)
+        rk4_step(np.array(x, dtype=float), cmd, d0, dm, d1, float(h_s), self.constants, self.alloc, self.spin, out)
+        return out

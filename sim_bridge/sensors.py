@@ -15,6 +15,7 @@ import math
 
 import numpy as np
 
+from mavdob._jit import jit, matvec
 from mavdob.config import NoiseSpec
 from mavdob.frames import flip_yz, rotation_zyx
 from mavdob.params import (
@@ -26,10 +27,25 @@ from mavdob.params import (
 from mavdob.signals import Measurement
 
 
+@jit
+def sense(state, accel_world_m_s2, normals, std, accel_bias, gyro_bias, g, out) -> None:
+    """The 15 measured values (specific force, body rates, Euler angles, position, velocity) of the
+    state (see model.py) moving with acceleration a (NWU), with white noise std * normals and biases."""
+    R = rotation_zyx(state[6], state[7], state[8])
+    a = accel_world_m_s2.copy()
+    a[2] += g
+    n = normals * std
+    out[0:3] = matvec(R.T, a) + accel_bias + n[0:3]  # f = R^T (a - g_vec), g_vec = (0, 0, -g)
+    out[3:6] = state[9:12] + gyro_bias + n[3:6]
+    out[6:9] = state[6:9] + n[6:9]
+    out[9:12] = state[0:3] + n[9:12]
+    out[12:15] = state[3:6] + n[12:15]
+
+
 class SensorModel:
     def __init__(self, noise: NoiseSpec, gravity_m_s2: float, rng: np.random.Generator):
         self.noise = noise
-        self.g = gravity_m_s2
+        self.g = float(gravity_m_s2)
         self.rng = rng
         self.accel_bias = np.array(noise.accel_bias_m_s2, dtype=float)
         self.gyro_bias = np.array(noise.gyro_bias_rad_s, dtype=float)
@@ -37,22 +53,26 @@ class SensorModel:
         self.std = np.repeat(
             [noise.accel_std_m_s2, noise.gyro_std_rad_s, noise.attitude_std_rad, noise.position_std_m, noise.velocity_std_m_s],
             3,
-        )
+        ).astype(float)
 
     def measure(self, t_s: float, state: np.ndarray, accel_world_m_s2: np.ndarray) -> Measurement:
         """Measurement at time t of the state (see model.py) moving with acceleration a (NWU)."""
-        euler = state[6:9]
-        R = rotation_zyx(*euler)
-        f_body = R.T @ (accel_world_m_s2 + np.array([0.0, 0.0, self.g]))
-        n = self.rng.standard_normal(15) * self.std
-        return Measurement(
-            time_s=t_s,
-            specific_force_body_m_s2=f_body + self.accel_bias + n[0:3],
-            omega_body_rad_s=state[9:12] + self.gyro_bias + n[3:6],
-            euler_rad=euler + n[6:9],
-            pos_world_m=state[0:3] + n[9:12],
-            vel_world_m_s=state[3:6] + n[12:15],
-        )
+        v = np.empty(15)
+        sense(np.asarray(state, dtype=float), np.asarray(accel_world_m_s2, dtype=float), self.rng.standard_normal(15),
+              self.std, self.accel_bias, self.gyro_bias, self.g, v)
+        return measurement(t_s, v)
+
+
+def measurement(t_s: float, values: np.ndarray) -> Measurement:
+    """The Measurement of ``sense``'s 15 values (its fields are views of them)."""
+    return Measurement(
+        time_s=t_s,
+        specific_force_body_m_s2=values[0:3],
+        omega_body_rad_s=values[3:6],
+        euler_rad=values[6:9],
+        pos_world_m=values[9:12],
+        vel_world_m_s=values[12:15],
+    )
 
 
 def magnetometer_frd_gauss(euler_ned_rad) -> np.ndarray:

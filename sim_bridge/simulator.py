@@ -7,16 +7,42 @@ control period divided by ``physics_substeps``.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
+from mavdob._jit import jit
 from mavdob.config import Scenario
 from mavdob.signals import Measurement
 
-from .disturbances import PeriodicDisturbance
-from .model import QuadrotorModel
-from .sensors import SensorModel
+from .disturbances import PeriodicDisturbance, periodic
+from .model import N_STATE, QuadrotorModel, clip, derivative, rk4_step
+from .sensors import SensorModel, measurement, sense
+
+
+@jit
+def advance(x, omega_cmd, t0_s, h_s, substeps, lo, hi, c, alloc, spin, waves, gains, omega_held, out) -> bool:
+    """One control period: the commands clipped to [lo, hi] (written to omega_held) and held over
+    ``substeps`` RK4 steps of h, the disturbance of eq. (46)-(47) evaluated at each stage.
+    Writes the new state to out; returns False if it is not finite."""
+    clip(omega_cmd, lo, hi, omega_held)
+    d0, dm, d1 = np.empty(6), np.empty(6), np.empty(6)
+    out[:] = x
+    for i in range(substeps):
+        t = t0_s + i * h_s
+        periodic(t, waves, gains, d0)
+        periodic(t + 0.5 * h_s, waves, gains, dm)
+        periodic(t + h_s, waves, gains, d1)
+        rk4_step(out.copy(), omega_held, d0, dm, d1, h_s, c, alloc, spin, out)
+    return bool(np.all(np.isfinite(out)))
+
+
+@jit
+def sample(x, omega_cmd, t_s, c, alloc, spin, waves, gains, normals, std, accel_bias, gyro_bias, g, d, out) -> None:
+    """Simulator.measure in one call: d = D(t) of eq. (46)-(47), the true acceleration with the
+    rotors as they spin now, and from it the 15 sensor values of ``sense`` (written to out)."""
+    periodic(t_s, waves, gains, d)
+    dx = np.empty(N_STATE)
+    derivative(x, omega_cmd, d, c, alloc, spin, dx)
+    sense(x, dx[3:6], normals, std, accel_bias, gyro_bias, g, out)
 
 
 class Simulator:
@@ -39,18 +65,30 @@ class Simulator:
 
     def acceleration_world(self) -> np.ndarray:
         """True linear acceleration now (NWU, m/s^2), with the rotors as they spin now."""
-        return np.array(self.model.derivative(self.state.tolist(), self.omega_cmd, self.disturbance(self.t_s))[3:6])
+        m = self.model
+        dx = np.empty(N_STATE)
+        d = np.array(self.disturbance(self.t_s))  # a writable copy: one compiled signature
+        derivative(self.state, self.omega_cmd, d, m.constants, m.alloc, m.spin, dx)
+        return dx[3:6]
 
     def measure(self) -> Measurement:
-        return self.sensors.measure(self.t_s, self.state, self.acceleration_world())
+        """What the sensors read now (``SensorModel.measure`` of ``acceleration_world``, in one call)."""
+        t, m, s = self.t_s, self.model, self.sensors
+        d, values = np.empty(6), np.empty(15)
+        sample(self.state, self.omega_cmd, t, m.constants, m.alloc, m.spin, self.disturbance.waves,
+               self.disturbance.gains, s.rng.standard_normal(15), s.std, s.accel_bias, s.gyro_bias, s.g, d, values)
+        self.disturbance.keep(t, d)  # the log asks for D(t) next
+        return measurement(t, values)
 
     def step(self, omega_cmd_rad_s) -> None:
-        """Hold the rotor commands for one control period."""
-        self.omega_cmd = np.asarray(self.model.clip_command(omega_cmd_rad_s))
-        h = self.dt_s / self.substeps
-        t0 = self.t_s
-        for i in range(self.substeps):
-            self.state = self.model.rk4_step(self.state, self.omega_cmd, t0 + i * h, h, self.disturbance)
+        """Hold the rotor commands for one control period (the simulator's own disturbance)."""
+        m, d = self.model, self.disturbance
+        self.omega_cmd, state = np.empty(4), np.empty(N_STATE)
+        finite = advance(
+            self.state, np.asarray(omega_cmd_rad_s, dtype=float), self.t_s, self.dt_s / self.substeps, self.substeps,
+            float(m.w_min), float(m.w_max), m.constants, m.alloc, m.spin, d.waves, d.gains, self.omega_cmd, state,
+        )
+        self.state = state
         self.step_count += 1
-        if not all(map(math.isfinite, self.state)):
+        if not finite:
             raise FloatingPointError(f"simulation diverged at t = {self.t_s:.3f} s")
