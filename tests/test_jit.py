@@ -1,0 +1,156 @@
+"""The compiled kernels compute what their Python source says.
+
+Each kernel is called compiled and as plain Python (``.py_func``) on the same random inputs; the
+results, and every array it writes, must agree to 1e-12 relative.  Then a short closed loop runs
+with the JIT switched off (NUMBA_DISABLE_JIT=1: every kernel plain Python, as without numba) and
+must fly the same numbers.  Skipped where numba is absent: there is only the Python then.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from mavdob import controller, core, filters, frames, mixer
+from mavdob._jit import is_compiled, matvec
+from mavdob.config import load_scenario
+from mavdob.experiment import run_inprocess
+from sim_bridge import disturbances, model, sensors, simulator
+
+pytestmark = pytest.mark.skipif(not is_compiled(matvec), reason="numba absent or NUMBA_DISABLE_JIT set")
+
+RTOL = 1e-12
+
+
+def assert_same(a, b, what):
+    if isinstance(a, np.ndarray):
+        scale = max(float(np.max(np.abs(b), initial=0.0)), 1e-300)
+        assert a.shape == b.shape and np.max(np.abs(a - b), initial=0.0) <= RTOL * scale, what
+    elif isinstance(a, tuple):
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            assert_same(x, y, f"{what}[{i}]")
+    elif isinstance(a, (bool, np.bool_)) or a is None:
+        assert a == b, what
+    else:
+        assert a == pytest.approx(b, rel=RTOL, abs=1e-300), what
+
+
+def compare(kernel, *args):
+    """Run ``kernel`` compiled and as Python on copies of ``args``; compare results and arrays."""
+    fast = [a.copy() if isinstance(a, np.ndarray) else a for a in args]
+    slow = [a.copy() if isinstance(a, np.ndarray) else a for a in args]
+    assert_same(kernel(*fast), kernel.py_func(*slow), f"{kernel.__name__} result")
+    for i, (x, y) in enumerate(zip(fast, slow)):
+        if isinstance(x, np.ndarray):
+            assert_same(x, y, f"{kernel.__name__} argument {i}")
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(7)
+
+
+def test_frames_and_matvec(rng):
+    for _ in range(20):
+        compare(frames.rotation_zyx, *rng.uniform(-3.0, 3.0, 3))
+        compare(frames.wrap_pi, float(rng.uniform(-20.0, 20.0)))
+        compare(matvec, rng.normal(size=(5, 7)), rng.normal(size=7))
+        compare(matvec, np.asfortranarray(rng.normal(size=(42, 45))), rng.normal(size=45))
+
+
+@pytest.mark.parametrize("observer", ["conventional", "proposed"])
+def test_observer_filters(rng, observer):
+    c = core.ControllerCore.from_scenario(load_scenario("paper"), observer)
+    for f, inputs in ((c.abdob.filter, 3), (c.vbdob.filter, 6)):
+        compare(filters.filter_step, f.M, rng.normal(size=f.x.size), rng.normal(size=inputs), np.empty(3))
+
+
+def test_controller_laws(rng):
+    c = core.ControllerCore.from_scenario(load_scenario("paper"), "proposed")
+    cf = c.attitude.command_filter
+    for _ in range(20):
+        compare(controller.euler_rates, rng.uniform(-1.0, 1.0, 3), rng.normal(size=3))
+        compare(controller.command_filter_step, rng.normal(size=2), cf.coeffs, rng.normal(size=(2, 2)),
+                bool(rng.integers(2)), np.empty((3, 2)))
+        v = [rng.normal(size=3) for _ in range(6)]
+        compare(controller.position_law, *v, c.position.constants, np.empty(3))
+        compare(controller.attitude_law, rng.uniform(-1.0, 1.0, 3), rng.normal(size=3), rng.normal(size=(3, 2)),
+                rng.normal(size=3), c.attitude.constants, np.empty(3), np.empty(3))
+
+
+def test_mixer_with_and_without_saturation(rng):
+    m = mixer.Mixer(load_scenario("realistic").vehicle)
+    hover = m.forward(np.full(4, 280.0))
+    for scale in (0.01, 0.3, 3.0):
+        for _ in range(20):
+            u = hover + scale * rng.normal(size=4) * np.array([hover[0], 1.0, 1.0, 0.1])
+            compare(mixer.mix, u, m.A, m.A_inv, m.w2_min, m.w2_max, np.empty(4), np.empty(4))
+
+
+@pytest.mark.parametrize("scenario", ["paper", "realistic"])
+def test_plant_sensors_and_disturbance(rng, scenario):
+    sc = load_scenario(scenario)
+    sim = simulator.Simulator(sc, np.random.default_rng(1))
+    q, dist, s = sim.model, sim.disturbance, sim.sensors
+    for _ in range(10):
+        x = sim.state + np.concatenate([rng.normal(size=12) * 0.3, rng.normal(size=4) * 10.0])
+        w, d = x[12:16] + rng.normal(size=4), rng.normal(size=6)
+        t = float(rng.uniform(0.0, 40.0))
+        compare(model.generalized_forces, w, q.alloc, q.spin)
+        compare(model.derivative, x, w, d, q.constants, q.alloc, q.spin, np.empty(16))
+        compare(model.rk4_step, x, w, d, d + 0.1, d + 0.2, 1e-3, q.constants, q.alloc, q.spin, np.empty(16))
+        compare(model.clip, w * 100.0, float(q.w_min), float(q.w_max), np.empty(4))
+        compare(disturbances.periodic, t, dist.waves, dist.gains, np.empty(6))
+        compare(sensors.sense, x, rng.normal(size=3), rng.normal(size=15), s.std, s.accel_bias, s.gyro_bias, s.g,
+                np.empty(15))
+        compare(simulator.advance, x, w, t, 5e-4, 2, float(q.w_min), float(q.w_max), q.constants, q.alloc, q.spin,
+                dist.waves, dist.gains, np.empty(4), np.empty(16))
+        compare(simulator.sample, x, w, t, q.constants, q.alloc, q.spin, dist.waves, dist.gains, rng.normal(size=15),
+                s.std, s.accel_bias, s.gyro_bias, s.g, np.empty(6), np.empty(15))
+
+
+@pytest.mark.parametrize("observer", ["none", "proposed"])
+def test_core_step(rng, observer):
+    sc = load_scenario("paper")
+    sim = simulator.Simulator(sc, np.random.default_rng(1))
+    c = core.ControllerCore.from_scenario(sc, observer)
+    for k in range(200):  # fill the filters' states with something to compare
+        cmd = c.update(sim.measure())
+        sim.step(cmd.omega_rad_s)
+    m = sim.measure()
+    meas = (m.specific_force_body_m_s2, m.omega_body_rad_s, m.euler_rad, m.pos_world_m, m.vel_world_m_s)
+    outs = (np.empty(3), np.empty(3), np.empty(3), np.empty(4), np.empty(4), np.empty(4))
+    compare(core.core_step, *meas, *c._kernel_args, False, *outs)
+
+
+CLOSED_LOOP = """
+import dataclasses, json, sys
+from mavdob.config import load_scenario
+from mavdob.experiment import run_inprocess
+out = {}
+for scenario, observer in (("paper", "proposed"), ("realistic", "conventional")):
+    sc = dataclasses.replace(load_scenario(scenario), duration_s=0.25)
+    out[scenario] = run_inprocess(sc, observer).error.tolist()
+json.dump(out, sys.stdout)
+"""
+
+
+def test_closed_loop_without_the_jit_flies_the_same_numbers():
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
+    done = subprocess.run([sys.executable, "-c", CLOSED_LOOP], capture_output=True, text=True, env=env, check=True)
+    plain = json.loads(done.stdout)
+    for scenario, observer in (("paper", "proposed"), ("realistic", "conventional")):
+        sc = dataclasses.replace(load_scenario(scenario), duration_s=0.25)
+        compiled = run_inprocess(sc, observer).error
+        p = np.array(plain[scenario])
+        assert p.shape == compiled.shape
+        # Closed-loop: rounding differences may grow a little over 250 steps, never to physics.
+        assert np.max(np.abs(p - compiled)) <= 1e-9 * np.max(np.abs(compiled)), scenario
+        assert math.isfinite(float(np.sum(p)))
