@@ -18,6 +18,7 @@ harmonics together (``design_bank``), which the paper leaves open.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -135,9 +136,16 @@ def design_bank(harmonics_hz, g_rad_s: float, g0_rad_s: float) -> list[tuple[flo
     Minimises sum_k |1 - Q(j w_k)|^2 over rho_k in [BAND_RATIO_MIN, BAND_RATIO_MAX], starting
     from rho = 1.3.  Deterministic (no random start).  Returns [] for no harmonics.
     """
-    w = 2.0 * np.pi * np.asarray(sorted(harmonics_hz), dtype=float)
+    return list(_design_bank(tuple(sorted(float(h) for h in harmonics_hz)), float(g_rad_s), float(g0_rad_s)))
+
+
+# Deterministic, and asked for with the same arguments by phi, theta and psi and by every observer
+# built in a process (a Table II run builds four): solved once.
+@functools.lru_cache(maxsize=64)
+def _design_bank(harmonics_hz: tuple[float, ...], g_rad_s: float, g0_rad_s: float) -> tuple[tuple[float, float], ...]:
+    w = 2.0 * np.pi * np.asarray(harmonics_hz, dtype=float)
     if w.size == 0:
-        return []
+        return ()
 
     def residual(log_rho):
         q = proposed_q_response(w, g_rad_s, g0_rad_s, band_edges(w, np.exp(log_rho)))
@@ -145,7 +153,7 @@ def design_bank(harmonics_hz, g_rad_s: float, g0_rad_s: float) -> list[tuple[flo
 
     x0 = np.full(w.size, np.log(1.3))
     sol = least_squares(residual, x0, bounds=(np.log(BAND_RATIO_MIN), np.log(BAND_RATIO_MAX)))
-    return band_edges(w, np.exp(sol.x))
+    return tuple(band_edges(w, np.exp(sol.x)))
 
 
 def high_frequency_gain(q: StateSpace) -> float:
