@@ -64,12 +64,24 @@ class RunResult:
 
 
 def error_vector(setpoint_m, state, euler_d_rad) -> np.ndarray:
-    """Eq. (22) and (34): (X_d - X, ..., phi_d - phi, ...), yaw wrapped."""
-    e = np.empty(6)
-    e[0:3] = np.asarray(setpoint_m) - state[0:3]
-    e[3:6] = euler_d_rad - state[6:9]
-    e[5] = (e[5] + math.pi) % (2 * math.pi) - math.pi
+    """Eq. (22) and (34): (X_d - X, ..., phi_d - phi, ...), yaw wrapped.
+
+    Also for a series: states (N, 16) and euler_d_rad (N, 3) give errors (N, 6)."""
+    state, euler_d_rad = np.asarray(state), np.asarray(euler_d_rad)
+    e = np.empty(state.shape[:-1] + (6,))
+    e[..., 0:3] = np.asarray(setpoint_m) - state[..., 0:3]
+    e[..., 3:6] = euler_d_rad - state[..., 6:9]
+    e[..., 5] = (e[..., 5] + math.pi) % (2 * math.pi) - math.pi
     return e
+
+
+def left_hover(setpoint_m, state) -> bool:
+    """The position error or the roll or pitch angle is past the DIVERGED_* bounds (plain floats:
+    this runs every step)."""
+    x, y, z = setpoint_m
+    s = state.tolist()
+    return (abs(x - s[0]) > DIVERGED_POSITION_M or abs(y - s[1]) > DIVERGED_POSITION_M
+            or abs(z - s[2]) > DIVERGED_POSITION_M or abs(s[6]) > DIVERGED_ANGLE_RAD or abs(s[7]) > DIVERGED_ANGLE_RAD)
 
 
 def run_inprocess(scenario: Scenario, observer: str, seed: int | None = None) -> RunResult:
@@ -78,9 +90,10 @@ def run_inprocess(scenario: Scenario, observer: str, seed: int | None = None) ->
     sim = Simulator(scenario, rng)
     core = ControllerCore.from_scenario(scenario, observer)
     n = scenario.steps
-    rec = {k: np.zeros((n, w)) for k, w in (("e", 6), ("p", 3), ("eu", 3), ("ed", 3), ("d", 6), ("est", 6), ("w", 4))}
-    sat = np.zeros(n, dtype=bool)
-    setpoint = np.asarray(scenario.reference.setpoint_m)
+    # One row per sample; the errors are computed from the states after the run.
+    states, euler_d, dist = np.zeros((n, 16)), np.zeros((n, 3)), np.zeros((n, 6))
+    est, omega, sat = np.zeros((n, 6)), np.zeros((n, 4)), np.zeros(n, dtype=bool)
+    setpoint = tuple(float(c) for c in scenario.reference.setpoint_m)
     diverged = None
     k = 0
     for k in range(n):
@@ -88,12 +101,10 @@ def run_inprocess(scenario: Scenario, observer: str, seed: int | None = None) ->
         cmd = core.update(sim.measure())
         tel = core.telemetry
         state = sim.state
-        e = error_vector(setpoint, state, tel.euler_d_rad)
-        rec["e"][k], rec["p"][k], rec["eu"][k], rec["ed"][k] = e, state[0:3], state[6:9], tel.euler_d_rad
-        rec["d"][k] = sim.disturbance(t)
-        rec["est"][k, 0:3], rec["est"][k, 3:6] = tel.f_hat_m_s2, tel.tau_hat_rad_s2
-        rec["w"][k], sat[k] = cmd.omega_rad_s, cmd.saturated
-        if np.max(np.abs(e[0:3])) > DIVERGED_POSITION_M or np.max(np.abs(state[6:8])) > DIVERGED_ANGLE_RAD:
+        states[k], euler_d[k], dist[k] = state, tel.euler_d_rad, sim.disturbance(t)
+        est[k, 0:3], est[k, 3:6] = tel.f_hat_m_s2, tel.tau_hat_rad_s2
+        omega[k], sat[k] = cmd.omega_rad_s, cmd.saturated
+        if left_hover(setpoint, state):
             diverged = t
             break
         try:
@@ -107,13 +118,13 @@ def run_inprocess(scenario: Scenario, observer: str, seed: int | None = None) ->
         observer=observer,
         dt_s=scenario.dt_s,
         t_s=np.arange(m) * scenario.dt_s,
-        error=rec["e"][:m],
-        position_m=rec["p"][:m],
-        euler_rad=rec["eu"][:m],
-        euler_d_rad=rec["ed"][:m],
-        disturbance=rec["d"][:m],
-        estimate=rec["est"][:m],
-        omega_rad_s=rec["w"][:m],
+        error=error_vector(setpoint, states[:m], euler_d[:m]),
+        position_m=states[:m, 0:3],
+        euler_rad=states[:m, 6:9],
+        euler_d_rad=euler_d[:m],
+        disturbance=dist[:m],
+        estimate=est[:m],
+        omega_rad_s=omega[:m],
         saturated=sat[:m],
         diverged_at_s=diverged,
     )
