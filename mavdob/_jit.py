@@ -13,7 +13,9 @@ Conventions that keep the compiled code cheap to call and quick to load:
     arithmetic here);
   - fastmath=False: IEEE arithmetic, so compiled and plain Python agree to rounding;
   - matrix-vector products through ``matvec``, not ``@``: in compiled code ``@`` calls BLAS, whose
-    call costs several times the arithmetic of our 3x3 to 42x45 products.
+    call costs several times the arithmetic of our 3x3 to 42x45 products;
+  - arrays copied into slices through ``assign(dst, src)``, not ``dst[:] = src``: numba compiles
+    an error-message formatter for the latter that alone adds seconds to the first compile.
 
 Cache: compiled kernels are kept on disk (cache=True), so only the first run on a machine compiles.
 numba checks a cached kernel against its own file only, not against the files of the kernels it
@@ -104,3 +106,10 @@ def matvec(A, x):
         for i in range(A.shape[0]):
             y[i] += A[i, j] * xj
     return y
+
+
+@jit
+def assign(dst, src) -> None:
+    """dst[:] = src for 1-D arrays of the same length (see the module docstring)."""
+    for i in range(dst.size):
+        dst[i] = src[i]

@@ -22,7 +22,7 @@ import math
 import numpy as np
 from scipy import signal
 
-from ._jit import jit
+from ._jit import assign, jit
 from .frames import wrap_pi
 from .params import ControllerParams
 
@@ -88,7 +88,7 @@ def position_law(pos_m, vel_m_s, pos_d_m, vel_d_m_s, acc_d_m_s2, f_hat_m_s2, c, 
     returns (U1 [N], phi_d, theta_d [rad]).  c: PositionController.constants."""
     kp, kd = c[0:3], c[3:6]
     m, g, mu_zg_min, mu_zg_max, lim, psi = c[6], c[7], c[8], c[9], c[10], c[11]
-    mu[:] = acc_d_m_s2 + kd * (vel_d_m_s - vel_m_s) + kp * (pos_d_m - pos_m) - f_hat_m_s2
+    assign(mu, acc_d_m_s2 + kd * (vel_d_m_s - vel_m_s) + kp * (pos_d_m - pos_m) - f_hat_m_s2)
     mu[2] = min(max(mu[2] + g, mu_zg_min), mu_zg_max) - g
     u1 = m * math.sqrt(mu[0] ** 2 + mu[1] ** 2 + (mu[2] + g) ** 2)
     cp, sp = math.cos(psi), math.sin(psi)
@@ -136,7 +136,7 @@ def attitude_law(euler_rad, omega_body_rad_s, desired, tau_hat_rad_s2, c, euler_
     e = euler_d - euler_rad
     e[2] = wrap_pi(e[2])
     e_dot = rates_d - euler_rates(euler_rad, omega_body_rad_s)
-    u[:] = inertia * (accs_d + kd * e_dot + kp * e - tau_hat_rad_s2)
+    assign(u, inertia * (accs_d + kd * e_dot + kp * e - tau_hat_rad_s2))
 
 
 class AttitudeController:

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ._jit import jit, matvec
+from ._jit import assign, jit, matvec
 from .config import ObserverSpec, Scenario
 from .controller import AttitudeController, PositionController, attitude_law, command_filter_step, position_law
 from .filters import filter_step
@@ -128,9 +128,9 @@ def core_step(
     # What was really applied, for the observers' next sample: the thrust the mixer granted
     # scales mu's thrust vector; the torques it granted divided by the nominal inertia.
     thrust_ratio = u_achieved[0] / u1
-    mu_applied[:] = mu
+    assign(mu_applied, mu)
     mu_applied[2] += g
     mu_applied *= thrust_ratio
     mu_applied[2] -= g
-    ang_acc_applied[:] = u_achieved[1:] / inertia
+    assign(ang_acc_applied, u_achieved[1:] / inertia)
     return saturated

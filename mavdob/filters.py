@@ -26,7 +26,7 @@ from scipy import signal
 from scipy.linalg import block_diag
 from scipy.optimize import least_squares
 
-from ._jit import jit, matvec
+from ._jit import assign, jit, matvec
 
 BAND_RATIO_MIN = 1.02  # narrower bands than this have almost no gain: (rho^2-1)/(rho^2+1) < 0.02
 BAND_RATIO_MAX = 4.0
@@ -170,8 +170,8 @@ def filter_step(M: np.ndarray, x: np.ndarray, u: np.ndarray, y: np.ndarray) -> N
     """One sample of x[k+1] = Ad x[k] + Bd u[k], y[k] = Cd x[k] + Dd u[k] as one product:
     (y[k], x[k+1]) = M (x[k], u[k]) with M = [[Cd, Dd], [Ad, Bd]].  Writes y, updates x in place."""
     z = matvec(M, np.concatenate((x, u)))
-    y[:] = z[: y.size]
-    x[:] = z[y.size :]
+    assign(y, z[: y.size])
+    assign(x, z[y.size :])
 
 
 @dataclass

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._jit import jit, matvec
+from ._jit import assign, jit, matvec
 from .airframe import allocation_matrix
 from .params import VehicleParams
 from .signals import RotorCommand
@@ -54,8 +54,8 @@ def mix(u: np.ndarray, A: np.ndarray, A_inv: np.ndarray, lo: float, hi: float, o
         w2_rp = c0 * u1 + d_rp
         d_y = cols[:, 3] * u[3]
         w2 = np.minimum(np.maximum(w2_rp + _largest_scale(w2_rp, d_y, lo, hi) * d_y, lo), hi)
-    omega[:] = np.sign(w2) * np.sqrt(np.abs(w2))
-    u_achieved[:] = matvec(A, w2)
+    assign(omega, np.sign(w2) * np.sqrt(np.abs(w2)))
+    assign(u_achieved, matvec(A, w2))
     return saturated
 
 

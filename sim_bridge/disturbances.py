@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mavdob._jit import jit, matvec
+from mavdob._jit import assign, jit, matvec
 from mavdob.config import AXES, DisturbanceSpec
 from mavdob.params import VehicleParams
 
@@ -18,7 +18,7 @@ from mavdob.params import VehicleParams
 def periodic(t_s, waves, gains, out) -> None:
     """Eq. (46)-(47) at time t: out = gains @ sin(w t + phase), waves = rows (w, phase) of the
     distinct sinusoids, gains (6 x sinusoids) = each axis's amplitude of each."""
-    out[:] = matvec(gains, np.sin(waves[0] * t_s + waves[1]))
+    assign(out, matvec(gains, np.sin(waves[0] * t_s + waves[1])))
 
 
 class PeriodicDisturbance:

@@ -30,7 +30,7 @@ import math
 
 import numpy as np
 
-from mavdob._jit import jit
+from mavdob._jit import assign, jit
 from mavdob.airframe import allocation_matrix, spin_directions
 from mavdob.params import VehicleParams
 
@@ -62,7 +62,7 @@ def derivative(x, omega_cmd, d, c, alloc, spin, out) -> None:
     st, ct = math.sin(theta), math.cos(theta)
     sp, cp = math.sin(psi), math.cos(psi)
     a = U1 / m
-    out[0:3] = x[3:6]
+    out[0], out[1], out[2] = x[3], x[4], x[5]
     # Eq. (21)
     out[3] = (sp * sf + cp * st * cf) * a + d[0]
     out[4] = (-cp * sf + sp * st * cf) * a + d[1]
@@ -78,7 +78,7 @@ def derivative(x, omega_cmd, d, c, alloc, spin, out) -> None:
     out[11] = (Ixx - Iyy) / Izz * p * q + U4 / Izz + d[5]
     # Motors: a first-order lag, or (k_motor = 0) rotor speeds that are their commands
     if k_motor > 0.0:
-        out[12:16] = k_motor * (omega_cmd - x[12:16])
+        assign(out[12:16], k_motor * (omega_cmd - x[12:16]))
     else:
         out[12:16] = 0.0
 
@@ -90,13 +90,13 @@ def rk4_step(x, omega_cmd, d0, dm, d1, h_s, c, alloc, spin, out) -> None:
     Writes the new state to out."""
     x0 = x.copy()
     if not c[6] > 0.0:
-        x0[12:16] = omega_cmd  # no motor lag: the rotors follow their commands at once
+        assign(x0[12:16], omega_cmd)  # no motor lag: the rotors follow their commands at once
     k1, k2, k3, k4 = np.empty(N_STATE), np.empty(N_STATE), np.empty(N_STATE), np.empty(N_STATE)
     derivative(x0, omega_cmd, d0, c, alloc, spin, k1)
     derivative(x0 + 0.5 * h_s * k1, omega_cmd, dm, c, alloc, spin, k2)
     derivative(x0 + 0.5 * h_s * k2, omega_cmd, dm, c, alloc, spin, k3)
     derivative(x0 + h_s * k3, omega_cmd, d1, c, alloc, spin, k4)
-    out[:] = x0 + h_s / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    assign(out, x0 + h_s / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4))
 
 
 @jit

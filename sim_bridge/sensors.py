@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from mavdob._jit import jit, matvec
+from mavdob._jit import assign, jit, matvec
 from mavdob.config import NoiseSpec
 from mavdob.frames import flip_yz, rotation_zyx
 from mavdob.params import (
@@ -35,11 +35,11 @@ def sense(state, accel_world_m_s2, normals, std, accel_bias, gyro_bias, g, out) 
     a = accel_world_m_s2.copy()
     a[2] += g
     n = normals * std
-    out[0:3] = matvec(R.T, a) + accel_bias + n[0:3]  # f = R^T (a - g_vec), g_vec = (0, 0, -g)
-    out[3:6] = state[9:12] + gyro_bias + n[3:6]
-    out[6:9] = state[6:9] + n[6:9]
-    out[9:12] = state[0:3] + n[9:12]
-    out[12:15] = state[3:6] + n[12:15]
+    assign(out[0:3], matvec(R.T, a) + accel_bias + n[0:3])  # f = R^T (a - g_vec), g_vec = (0, 0, -g)
+    assign(out[3:6], state[9:12] + gyro_bias + n[3:6])
+    assign(out[6:9], state[6:9] + n[6:9])
+    assign(out[9:12], state[0:3] + n[9:12])
+    assign(out[12:15], state[3:6] + n[12:15])
 
 
 class SensorModel:

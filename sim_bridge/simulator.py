@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mavdob._jit import jit
+from mavdob._jit import assign, jit
 from mavdob.config import Scenario
 from mavdob.signals import Measurement
 
@@ -25,7 +25,7 @@ def advance(x, omega_cmd, t0_s, h_s, substeps, lo, hi, c, alloc, spin, waves, ga
     Writes the new state to out; returns False if it is not finite."""
     clip(omega_cmd, lo, hi, omega_held)
     d0, dm, d1 = np.empty(6), np.empty(6), np.empty(6)
-    out[:] = x
+    assign(out, x)
     for i in range(substeps):
         t = t0_s + i * h_s
         periodic(t, waves, gains, d0)
