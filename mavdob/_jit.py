@@ -22,7 +22,8 @@ numba checks a cached kernel against its own file only, not against the files of
 calls (a documented limitation), and our kernels call across modules (the controller core calls
 the observers', the controller's and the mixer's).  So the cache lives in a directory named after
 a hash of every file that defines kernels (KERNEL_SOURCES): an edit to any of them starts a fresh
-cache instead of running stale machine code.  Old directories under __pycache__ can be deleted.
+cache instead of running stale machine code.  The directory is mavdob/__pycache__/numba-<hash>
+(or <hash> under NUMBA_CACHE_DIR when that is set); old ones can be deleted at any time.
 """
 
 from __future__ import annotations
@@ -64,14 +65,15 @@ def _fingerprint() -> str:
     return h.hexdigest()[:16]
 
 
-_CACHE_DIR = str(_ROOT / "mavdob" / "__pycache__" / f"numba-{_fingerprint()}")
+_FINGERPRINT = _fingerprint()
 
 
 @contextlib.contextmanager
 def _cache_dir():
     """numba reads CACHE_DIR when a kernel is decorated; set it for our kernels only."""
     saved = numba.config.CACHE_DIR
-    numba.config.CACHE_DIR = _CACHE_DIR
+    base = Path(saved) if saved else _ROOT / "mavdob" / "__pycache__"
+    numba.config.CACHE_DIR = str(base / f"numba-{_FINGERPRINT}")
     try:
         yield
     finally:

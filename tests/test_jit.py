@@ -154,3 +154,14 @@ def test_closed_loop_without_the_jit_flies_the_same_numbers():
         # Closed-loop: rounding differences may grow a little over 250 steps, never to physics.
         assert np.max(np.abs(p - compiled)) <= 1e-9 * np.max(np.abs(compiled)), scenario
         assert math.isfinite(float(np.sum(p)))
+
+
+def test_a_kernel_outside_the_listed_files_is_refused():
+    """The cache is keyed on KERNEL_SOURCES: a kernel elsewhere could run stale after an edit."""
+    from mavdob._jit import jit
+
+    def stray(x):
+        return x
+
+    with pytest.raises(RuntimeError, match="KERNEL_SOURCES"):
+        jit(stray)
