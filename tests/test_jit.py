@@ -44,8 +44,9 @@ def assert_same(a, b, what):
 
 def compare(kernel, *args):
     """Run ``kernel`` compiled and as Python on copies of ``args``; compare results and arrays."""
-    fast = [a.copy() if isinstance(a, np.ndarray) else a for a in args]
-    slow = [a.copy() if isinstance(a, np.ndarray) else a for a in args]
+    # order="K": copies keep the memory layout, so the compiled call uses the production signature
+    fast = [a.copy(order="K") if isinstance(a, np.ndarray) else a for a in args]
+    slow = [a.copy(order="K") if isinstance(a, np.ndarray) else a for a in args]
     assert_same(kernel(*fast), kernel.py_func(*slow), f"{kernel.__name__} result")
     for i, (x, y) in enumerate(zip(fast, slow)):
         if isinstance(x, np.ndarray):
