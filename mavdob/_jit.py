@@ -97,6 +97,16 @@ def is_compiled(fn) -> bool:
     return hasattr(fn, "py_func")
 
 
+def preload(kernel, *args) -> None:
+    """Call ``kernel`` once on throwaway arguments, so that it is loaded (or compiled) now.
+
+    The first call of a kernel in a process reads it from the cache, and the first of all starts
+    numba: about 0.2 s together, which a real-time loop must not pay at its first samples (the
+    MAVLink simulator's clock runs on while the controller waits).  Nothing to do without numba."""
+    if is_compiled(kernel):
+        kernel(*args)
+
+
 @jit
 def matvec(A, x):
     """A @ x as a plain loop (see the module docstring).  Column by column, so that a column-major A

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ._jit import assign, jit, matvec
+from ._jit import assign, jit, matvec, preload
 from .config import ObserverSpec, Scenario
 from .controller import AttitudeController, PositionController, attitude_law, command_filter_step, position_law
 from .filters import filter_step
@@ -69,6 +69,10 @@ class ControllerCore:
             self.mixer.A, self.mixer.A_inv, self.mixer.w2_min, self.mixer.w2_max,
             self.mu_applied, self.ang_acc_applied,
         )
+        # Loaded now, not at the first sample (see _jit.preload); on copies, so the state stays.
+        scratch = [a.copy(order="K") if isinstance(a, np.ndarray) else a for a in self._kernel_args]
+        hover = (np.array([0.0, 0.0, self.g]), np.zeros(3), np.zeros(3), self.setpoint_m.copy(), np.zeros(3))
+        preload(core_step, *hover, *scratch, True, *(np.empty(n) for n in (3, 3, 3, 4, 4, 4)))
 
     @classmethod
     def from_scenario(cls, scenario: Scenario, observer: str, dt_s: float | None = None) -> "ControllerCore":

@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from ._jit import jit
+from ._jit import jit, preload
 
 
 def flip_yz(v) -> np.ndarray:
@@ -81,3 +81,8 @@ def euler_from_quaternion(q) -> np.ndarray:
     theta = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
     psi = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
     return np.array([phi, theta, psi])
+
+
+# The link decodes and encodes angles with these at every message: loaded at import (see preload).
+preload(wrap_pi, 0.0)
+preload(rotation_zyx, 0.0, 0.0, 0.0)

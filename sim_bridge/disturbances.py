@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mavdob._jit import assign, jit, matvec
+from mavdob._jit import assign, jit, matvec, preload
 from mavdob.config import AXES, DisturbanceSpec
 from mavdob.params import VehicleParams
 
@@ -51,6 +51,7 @@ class PeriodicDisturbance:
         for i, w, ph, a in terms:
             self.gains[i, column[(w, ph)]] += a
         self._cache: dict[float, np.ndarray] = {}
+        preload(periodic, 0.0, self.waves, self.gains, np.empty(6))  # now, not at the first sample
 
     def __call__(self, t_s: float) -> np.ndarray:
         """(F_X, F_Y, F_Z [m/s^2], tau_phi, tau_theta, tau_psi [rad/s^2]) at time t.  Read-only array.

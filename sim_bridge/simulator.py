@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mavdob._jit import assign, jit
+from mavdob._jit import assign, jit, preload
 from mavdob.config import Scenario
 from mavdob.signals import Measurement
 
@@ -57,6 +57,17 @@ class Simulator:
         ref = scenario.reference
         self.state = self.model.hover_state(ref.initial_position_m, ref.initial_euler_rad)
         self.omega_cmd = self.state[12:16].copy()
+        self._preload()
+
+    def _preload(self) -> None:
+        """Load the kernels of measure() and step() now, on throwaway arguments (see _jit.preload):
+        the MAVLink bridge starts its real-time clock before the first step.  No random draw."""
+        m, d, s = self.model, self.disturbance, self.sensors
+        x, w = self.state.copy(), self.omega_cmd.copy()
+        preload(sample, x, w, 0.0, m.constants, m.alloc, m.spin, d.waves, d.gains, np.zeros(15), s.std,
+                s.accel_bias, s.gyro_bias, s.g, np.empty(6), np.empty(15))
+        preload(advance, x, w, 0.0, self.dt_s / self.substeps, self.substeps, float(m.w_min), float(m.w_max),
+                m.constants, m.alloc, m.spin, d.waves, d.gains, np.empty(4), np.empty(N_STATE))
 
     @property
     def t_s(self) -> float:
