@@ -18,12 +18,15 @@ harmonics together (``design_bank``), which the paper leaves open.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
 from scipy import signal
 from scipy.linalg import block_diag
 from scipy.optimize import least_squares
+
+from ._jit import assign, jit, matvec
 
 BAND_RATIO_MIN = 1.02  # narrower bands than this have almost no gain: (rho^2-1)/(rho^2+1) < 0.02
 BAND_RATIO_MAX = 4.0
@@ -133,9 +136,16 @@ def design_bank(harmonics_hz, g_rad_s: float, g0_rad_s: float) -> list[tuple[flo
     Minimises sum_k |1 - Q(j w_k)|^2 over rho_k in [BAND_RATIO_MIN, BAND_RATIO_MAX], starting
     from rho = 1.3.  Deterministic (no random start).  Returns [] for no harmonics.
     """
-    w = 2.0 * np.pi * np.asarray(sorted(harmonics_hz), dtype=float)
+    return list(_design_bank(tuple(sorted(float(h) for h in harmonics_hz)), float(g_rad_s), float(g0_rad_s)))
+
+
+# Deterministic, and asked for with the same arguments by phi, theta and psi and by every observer
+# built in a process (a Table II run builds four): solved once.
+@functools.lru_cache(maxsize=64)
+def _design_bank(harmonics_hz: tuple[float, ...], g_rad_s: float, g0_rad_s: float) -> tuple[tuple[float, float], ...]:
+    w = 2.0 * np.pi * np.asarray(harmonics_hz, dtype=float)
     if w.size == 0:
-        return []
+        return ()
 
     def residual(log_rho):
         q = proposed_q_response(w, g_rad_s, g0_rad_s, band_edges(w, np.exp(log_rho)))
@@ -143,7 +153,7 @@ def design_bank(harmonics_hz, g_rad_s: float, g0_rad_s: float) -> list[tuple[flo
 
     x0 = np.full(w.size, np.log(1.3))
     sol = least_squares(residual, x0, bounds=(np.log(BAND_RATIO_MIN), np.log(BAND_RATIO_MAX)))
-    return band_edges(w, np.exp(sol.x))
+    return tuple(band_edges(w, np.exp(sol.x)))
 
 
 def high_frequency_gain(q: StateSpace) -> float:
@@ -155,9 +165,20 @@ def high_frequency_gain(q: StateSpace) -> float:
     return float((q.C @ q.B)[0, 0])
 
 
+@jit
+def filter_step(M: np.ndarray, x: np.ndarray, u: np.ndarray, y: np.ndarray) -> None:
+    """One sample of x[k+1] = Ad x[k] + Bd u[k], y[k] = Cd x[k] + Dd u[k] as one product:
+    (y[k], x[k+1]) = M (x[k], u[k]) with M = [[Cd, Dd], [Ad, Bd]].  Writes y, updates x in place."""
+    z = matvec(M, np.concatenate((x, u)))
+    assign(y, z[: y.size])
+    assign(x, z[y.size :])
+
+
 @dataclass
 class DiscreteFilter:
-    """A streaming discrete multi-input multi-output filter x[k+1] = Ad x[k] + Bd u[k], y = Cd x + Dd u."""
+    """A streaming discrete multi-input multi-output filter x[k+1] = Ad x[k] + Bd u[k], y = Cd x + Dd u.
+
+    The state ``x`` is updated in place (callers may hold on to it)."""
 
     Ad: np.ndarray
     Bd: np.ndarray
@@ -167,6 +188,8 @@ class DiscreteFilter:
 
     def __post_init__(self):
         self.x = np.zeros(self.Ad.shape[0])
+        # Column-major: filter_step's product then runs through memory in order.
+        self.M = np.asfortranarray(np.block([[self.Cd, self.Dd], [self.Ad, self.Bd]]), dtype=float)
 
     @classmethod
     def from_continuous(cls, sys: StateSpace, dt_s: float, method: str = "bilinear") -> "DiscreteFilter":
@@ -179,8 +202,8 @@ class DiscreteFilter:
 
     def step(self, u: np.ndarray) -> np.ndarray:
         """Advance one sample with input u; returns y[k] = Cd x[k] + Dd u[k]."""
-        y = self.Cd @ self.x + self.Dd @ u
-        self.x = self.Ad @ self.x + self.Bd @ u
+        y = np.empty(self.Cd.shape[0])
+        filter_step(self.M, self.x, np.asarray(u, dtype=float), y)
         return y
 
     def freqresp(self, w_rad_s, out: int = 0, inp: int = 0) -> np.ndarray:

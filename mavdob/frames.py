@@ -15,6 +15,8 @@ import math
 
 import numpy as np
 
+from ._jit import jit, preload
+
 
 def flip_yz(v) -> np.ndarray:
     """(x, y, z) -> (x, -y, -z): NWU <-> NED for world vectors, FLU <-> FRD for body vectors."""
@@ -31,11 +33,13 @@ def euler_nwu_to_ned(euler_rad) -> np.ndarray:
 euler_ned_to_nwu = euler_nwu_to_ned
 
 
+@jit
 def wrap_pi(angle_rad: float) -> float:
-    """Wrap an angle to [-pi, pi)."""
+    """Wrap an angle (or an array of angles) to [-pi, pi)."""
     return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
 
 
+@jit
 def rotation_zyx(phi: float, theta: float, psi: float) -> np.ndarray:
     """Body-to-world rotation R = Rz(psi) Ry(theta) Rx(phi).  Its third column is eq. (9)'s thrust
     direction (with the sphi*cpsi of eq. (21) in the second row, see ERRATA.md)."""
@@ -77,3 +81,8 @@ def euler_from_quaternion(q) -> np.ndarray:
     theta = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
     psi = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
     return np.array([phi, theta, psi])
+
+
+# The link decodes and encodes angles with these at every message: loaded at import (see preload).
+preload(wrap_pi, 0.0)
+preload(rotation_zyx, 0.0, 0.0, 0.0)
