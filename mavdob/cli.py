@@ -16,6 +16,7 @@ COMMANDS = {
     "fly": "mavdob.cmd_fly",
     "replay": "mavdob.cmd_replay",
     "proxy": "mavdob.cmd_proxy",
+    "fuzz": "mavdob.cmd_fuzz",
     "robustness": "mavdob.cmd_robustness",
 }
 
