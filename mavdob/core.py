@@ -19,7 +19,7 @@ from .frames import rotation_zyx
 from .mixer import Mixer, mix
 from .observers import AccelerationDOB, VelocityDOB, filter_arrays
 from .params import ControllerParams, VehicleParams
-from .signals import Measurement, RotorCommand
+from .signals import Measurement, RotorCommand, interpolate
 
 
 @dataclass
@@ -73,6 +73,23 @@ class ControllerCore:
         scratch = [a.copy(order="K") if isinstance(a, np.ndarray) else a for a in self._kernel_args]
         hover = (np.array([0.0, 0.0, self.g]), np.zeros(3), np.zeros(3), self.setpoint_m.copy(), np.zeros(3))
         preload(core_step, *hover, *scratch, True, *(np.empty(n) for n in (3, 3, 3, 4, 4, 4)))
+
+    def ride_through(self, previous: Measurement, m: Measurement, lost: int) -> None:
+        """Run the core through ``lost`` samples that never arrived between ``previous`` and ``m``.
+
+        The filters are discretised for one period: a sample that comes n periods after the last
+        would be read as one period's change.  So each lost sample is rebuilt by linear
+        interpolation and flown as if it had arrived, its command discarded.  Call it before
+        ``update(m)``.
+
+        The discarded commands are taken as applied, although the vehicle held the last one
+        answered.  Feeding the observers the command really held makes them charge the whole gap
+        to the disturbance, and the next answer over-corrects: on the paper scenario at 500 Hz with
+        10 % random loss that diverged, while this rule keeps the position RMS within 1.6x the
+        loss-free figure (tests/test_core.py).
+        """
+        for j in range(1, lost + 1):
+            self.update(interpolate(previous, m, j / (lost + 1)))
 
     @classmethod
     def from_scenario(cls, scenario: Scenario, observer: str, dt_s: float | None = None) -> "ControllerCore":

@@ -74,6 +74,7 @@ import numpy as np
 from . import link
 from .config import Scenario
 from .connection import LinkClosed, Receiver, peer_known
+from .controller import euler_rates
 from .core import ControllerCore
 from .frames import rotation_zyx
 from .guard import CONTROLLER, DEFAULT_CONTROLLER_ALLOW, AllowList, InboundGuard, StatusTicker
@@ -140,6 +141,8 @@ class ControllerCounters:
     hover_replies_no_state: int = 0
     saturated: int = 0
     rate_mismatches: int = 0  # time_usec steps that differ from the discretisation period
+    ridden_through: int = 0  # lost samples the core was run through (ControllerCore.ride_through)
+    propagated_state: int = 0  # samples whose older attitude or position was brought forward to the sample
     state_from_attitude: int = 0
     state_from_hil_state: int = 0
     state_age_max_us: int = 0  # oldest state message used (sample time - state time)
@@ -219,6 +222,7 @@ class ControllerNode:
         self.session_first_usec: int | None = None
         self.fresh_since_usec: int | None = None
         self.last_normal_omega = self.hover_omega.copy()
+        self.last_normal: tuple[int, Any] | None = None  # (time_usec, Measurement) the core last flew
         self.dr_euler: np.ndarray | None = None  # dead-reckoned attitude (NWU, rad)
         self.dr_vz = 0.0  # dead-reckoned vertical speed (NWU up, m/s)
         self.dr_t_usec: int | None = None
@@ -316,6 +320,40 @@ class ControllerNode:
                 if msg.result != link.DIALECT.MAV_RESULT_ACCEPTED:
                     self.log(f"the simulator refused the HIL_STATE_QUATERNION request (MAV_RESULT {msg.result})")
 
+    def _propagated(self, state: link.StateSample, imu: link.ImuSample, t: int) -> link.StateSample:
+        """The state brought forward to the sample time t when its messages are older (one was
+        lost, or a stream runs slower than HIL_SENSOR): the attitude through eq. (11) with this
+        sample's gyro, the position with its own velocity.  Ages at the resolution of the
+        messages (milliseconds for ATTITUDE and LOCAL_POSITION_NED)."""
+        cache = self._hil_state_cache
+        if cache is not None and state is cache[1]:  # from HIL_STATE_QUATERNION: one time stamp
+            age_att = age_pos = (t - state.time_usec) * 1e-6
+        else:
+            t_ms = t // 1000
+            age_att = (t_ms - int(self.last_attitude.time_boot_ms)) * 1e-3
+            age_pos = (t_ms - int(self.last_position.time_boot_ms)) * 1e-3
+        if age_att <= 0.0 and age_pos <= 0.0:
+            return state
+        self.counters.propagated_state += 1
+        euler, pos = state.euler_nwu_rad, state.pos_nwu_m
+        if age_att > 0.0:
+            euler = euler + euler_rates(euler, imu.omega_flu_rad_s) * age_att
+        if age_pos > 0.0:
+            pos = pos + state.vel_nwu_m_s * age_pos
+        return dataclasses.replace(state, euler_nwu_rad=euler, pos_nwu_m=pos)
+
+    def _ride_through_gap(self, t: int, m) -> None:
+        """Samples lost since the last one the core flew (a gap of whole periods, shorter than the
+        hold time): run the core through them first, see ControllerCore.ride_through."""
+        if self.last_normal is None or self.dt_us is None:
+            return
+        t_prev, m_prev = self.last_normal
+        periods, rest = divmod(t - t_prev, self.dt_us)
+        lost = periods - 1
+        if rest == 0 and 0 < lost and lost * self.dt_us <= self.failsafe.hold_s * 1e6:
+            self.core.ride_through(m_prev, m, lost)
+            self.counters.ridden_through += lost
+
     def _state(self, sample_usec: int) -> link.StateSample | None:
         """The latest state in the paper's frames, from the source chosen (see the class docstring)."""
         use_hil = self.state_source == "hil-state" or (self.state_source == "auto" and self.last_hil_state is not None)
@@ -400,8 +438,10 @@ class ControllerNode:
             mode = self._next_mode(t, fresh, age_us, state)
             if mode == MODE_NORMAL:
                 self._return_setpoint(t)
-                m = link.measurement_from(imu, state)
+                m = link.measurement_from(imu, self._propagated(state, imu, t))
+                self._ride_through_gap(t, m)
                 cmd = self.core.update(m)
+                self.last_normal = (t, m)
                 omega, updated, saturated = cmd.omega_rad_s, True, bool(cmd.saturated)
                 telemetry = self.core.telemetry
                 c.core_updates += 1
@@ -410,6 +450,7 @@ class ControllerNode:
             elif mode == MODE_STARTUP:
                 c.hover_replies_no_state += 1
             elif mode == MODE_HOLD:
+                self.last_normal = None  # a hold is not ridden through: the core stays frozen
                 omega = self.last_normal_omega
                 c.hold_samples += 1
             else:
@@ -572,6 +613,7 @@ class ControllerNode:
         self.answers.clear()
         self.last_omega = self.hover_omega.copy()
         self.last_normal_omega = self.hover_omega.copy()
+        self.last_normal = None
         self.mode = MODE_STARTUP
         self.fresh_since_usec = None
         self.dr_euler, self.dr_vz, self.dr_t_usec = None, 0.0, None

@@ -45,6 +45,24 @@ class RotorCommand:
     saturated: bool = False
 
 
+def interpolate(a: Measurement, b: Measurement, s: float) -> Measurement:
+    """The measurement a fraction s in [0, 1] of the way from a to b (yaw taken the short way round)."""
+    de = np.asarray(b.euler_rad, dtype=float) - a.euler_rad
+    de[2] = (de[2] + np.pi) % (2.0 * np.pi) - np.pi
+
+    def lerp(x, y):
+        return np.asarray(x, dtype=float) + s * (np.asarray(y, dtype=float) - x)
+
+    return Measurement(
+        time_s=a.time_s + s * (b.time_s - a.time_s),
+        specific_force_body_m_s2=lerp(a.specific_force_body_m_s2, b.specific_force_body_m_s2),
+        omega_body_rad_s=lerp(a.omega_body_rad_s, b.omega_body_rad_s),
+        euler_rad=np.asarray(a.euler_rad, dtype=float) + s * de,
+        pos_world_m=lerp(a.pos_world_m, b.pos_world_m),
+        vel_world_m_s=lerp(a.vel_world_m_s, b.vel_world_m_s),
+    )
+
+
 def omega_to_unit_command(omega_rad_s, omega_max_rad_s: float) -> np.ndarray:
     """Rotor speed -> normalised command in [0, 1] for HIL_ACTUATOR_CONTROLS: c = omega / omega_max."""
     return np.clip(np.asarray(omega_rad_s, dtype=float) / omega_max_rad_s, 0.0, 1.0)

@@ -1,0 +1,53 @@
+"""mavdob.core: the controller core over a lossy link (samples that never arrive)."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from mavdob.config import load_scenario
+from mavdob.core import ControllerCore
+from mavdob.signals import Measurement, interpolate
+from sim_bridge.simulator import Simulator
+
+# The robustness runs' rate: real time at 1 kHz is out of reach of three Python processes here.
+SCENARIO = dataclasses.replace(load_scenario("paper"), duration_s=4.0, control_rate_hz=500.0)
+
+
+def fly_with_loss(loss: float, ride_through: bool, seed: int = 3) -> float:
+    """3-D position RMS after 1 s, with each sample lost with probability ``loss`` (the vehicle then
+    holds the last command, as the simulator does)."""
+    rng = np.random.default_rng(seed)
+    sim = Simulator(SCENARIO, np.random.default_rng(1))
+    core = ControllerCore.from_scenario(SCENARIO, "proposed")
+    cmd, previous, lost, errors = None, None, 0, []
+    for _ in range(SCENARIO.steps):
+        m = sim.measure()
+        if cmd is not None and rng.random() < loss:
+            lost += 1
+        else:
+            if ride_through and lost:
+                core.ride_through(previous, m, lost)
+            cmd, previous, lost = core.update(m), m, 0
+        sim.step(cmd.omega_rad_s)
+        errors.append(sim.state[0:3] - SCENARIO.reference.setpoint_m)
+    e = np.array(errors)[int(1.0 * SCENARIO.control_rate_hz):]
+    return float(np.sqrt(np.mean(np.sum(e**2, axis=1))))
+
+
+@pytest.mark.slow
+def test_riding_through_lost_samples_holds_hover_up_to_ten_percent_loss():
+    clean = fly_with_loss(0.0, True)
+    for loss in (0.01, 0.05, 0.10):
+        assert fly_with_loss(loss, True) < 2.0 * clean, loss  # the issue's target: within 2x loss-free
+    # Without it, the filters read a two-period change as one period's: hover degrades several-fold.
+    assert fly_with_loss(0.10, False) > 3.0 * clean
+
+
+def test_interpolated_measurement_lies_between_and_takes_yaw_the_short_way():
+    def meas(t, yaw, x):
+        return Measurement(t, np.array([0.0, 0.0, 9.8]), np.zeros(3), np.array([0.0, 0.0, yaw]), np.array([x, 0.0, 1.0]), np.zeros(3))
+
+    mid = interpolate(meas(0.0, 3.1, 0.0), meas(1.0, -3.1, 2.0), 0.5)
+    assert mid.time_s == 0.5 and mid.pos_world_m[0] == pytest.approx(1.0)
+    assert abs(mid.euler_rad[2]) == pytest.approx(np.pi, abs=1e-9)  # through +-pi, not through 0
