@@ -468,12 +468,15 @@ def format_table(report: dict) -> str:
     extras = []
     for n, e in report["cases"].items():
         rep = (e.get("controller") or {}).get("reports") or {}
-        shown = {k: v for k, v in _flatten(rep).items()}
+        # Only what happened: non-zero counts (the full dicts, parameters included, are in --json).
+        shown = {k: v for k, v in _flatten(rep).items()
+                 if isinstance(v, int) and not isinstance(v, bool) and v and ".params." not in k and ".peer." not in k
+                 and not k.startswith(("link.datagrams", "link.bytes", "link.accepted"))}
         if shown:
             extras.append(f"  {n}: " + ", ".join(f"{k}={v}" for k, v in shown.items()))
     out = [title, *lines, *notes]
     if extras:
-        out += ["controller link/failsafe counters (from its --json):", *extras]
+        out += ["controller counters that are not zero (from its --json):", *extras]
     if crash_lines:
         out += ["crashes:", *crash_lines]
     for key, label in (("nothing_crashed", "nothing crashed"),
