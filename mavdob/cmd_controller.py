@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
-import signal
 import sys
 from pathlib import Path
 
@@ -104,7 +102,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    from .connection import link_setup, load_link_key, open_link
+    from .connection import link_setup, load_link_key, open_link, serve
     from .guard import CONTROLLER
     from .link import DEFAULT_HOME
     from .node import CONTROLLER_COMPONENT_ID, CONTROLLER_SYSTEM_ID, ControllerNode, FailsafeParams
@@ -146,36 +144,8 @@ def run(args) -> int:
         status_every_s=args.status_every,
     )
 
-    def _stop(signum, frame):
-        node.stop_requested = True
-
-    signal.signal(signal.SIGTERM, _stop)
-    signal.signal(signal.SIGINT, _stop)
-    writer = None
-    if args.tlog:
-        from .tlog import TlogWriter, record_connection
-
-        args.tlog.parent.mkdir(parents=True, exist_ok=True)
-        writer = TlogWriter(args.tlog)
-        record_connection(conn, writer)
-    try:
-        reason = node.run(max_runtime_s=args.max_runtime, link_timeout_s=args.link_timeout)
-    finally:
-        if writer is not None:
-            writer.close()
-        conn.close()
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(node.summary(), indent=2))
-    if args.record:
-        import numpy as np
-
-        args.record.parent.mkdir(parents=True, exist_ok=True)
-        np.savez(args.record, **node.record_arrays())
-    # Outputs are written: from here on a late SIGTERM/SIGINT must not turn a clean exit into a
-    # kill (Python restores the default handlers while it shuts down, unless they are ignored).
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    reason, _ = serve(conn, node, lambda: node.run(max_runtime_s=args.max_runtime, link_timeout_s=args.link_timeout),
+                      args.tlog, args.json, args.record)
     c = node.counters
     print(
         f"mavdob controller: stopped ({reason}): {c.samples} samples, {c.replies} answers, {c.core_updates} core "

@@ -30,7 +30,7 @@ import select
 import socket
 import sys
 import time
-from typing import Any, Iterator
+from typing import Any, Callable, Iterator
 
 from . import link
 
@@ -366,3 +366,47 @@ def link_setup(key: bytes | None, conn: Any, allow, profile, link_id: int, log) 
         log(f"MAVLink 2 signing on (key id {signing.key_id(key)}, link id {link_id}): unsigned and "
             "wrongly signed messages are dropped")
     return InboundGuard.for_connection(profile, conn, allow, log=log)
+
+
+def serve(conn: Any, process: Any, run: Callable[[], Any], tlog=None, json_path=None, record_path=None) -> tuple[Any, dict]:
+    """Run a process loop on its connection, the same way for both processes.
+
+    SIGTERM and SIGINT ask ``process`` to stop (``process.stop_requested``); ``tlog`` records every
+    message sent and received; afterwards ``json_path`` gets ``process.summary()`` and
+    ``record_path`` the arrays of ``process.record_arrays()``.  Once the outputs are written, late
+    signals are ignored: Python restores the default handlers while it shuts down, and a SIGTERM
+    then would turn a clean exit into a kill.  Returns (what ``run`` returned, the summary).
+    """
+    import json
+    import signal
+
+    def _stop(signum, frame):
+        process.stop_requested = True
+
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+    writer = None
+    if tlog:
+        from .tlog import TlogWriter, record_connection
+
+        tlog.parent.mkdir(parents=True, exist_ok=True)
+        writer = TlogWriter(tlog)
+        record_connection(conn, writer)
+    try:
+        result = run()
+    finally:
+        if writer is not None:
+            writer.close()
+        conn.close()
+    summary = process.summary()
+    if json_path:
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+        json_path.write_text(json.dumps(summary, indent=2))
+    if record_path:
+        import numpy as np
+
+        record_path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(record_path, **process.record_arrays())
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    return result, summary

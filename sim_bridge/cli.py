@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
-import signal
 import sys
 from pathlib import Path
 
@@ -124,7 +122,7 @@ def main(argv=None) -> int:
         print(f"mavdob-sim: --rate must be in [10, 20000] Hz, got {rate:g}", file=sys.stderr)
         return 2
 
-    from mavdob.connection import link_setup, load_link_key, open_link
+    from mavdob.connection import link_setup, load_link_key, open_link, serve
     from mavdob.guard import SIMULATOR
     from mavdob.signing import SIMULATOR_LINK_ID, KeyFileError
 
@@ -160,37 +158,7 @@ def main(argv=None) -> int:
     guard = link_setup(key, conn, args.allow_peer, SIMULATOR, SIMULATOR_LINK_ID, log)
     bridge = SimBridge(conn, scenario, scenario.seed if args.seed is None else args.seed, options, log=log, guard=guard)
 
-    def _stop(signum, frame):
-        bridge.stop_requested = True
-
-    signal.signal(signal.SIGTERM, _stop)
-    signal.signal(signal.SIGINT, _stop)
-    writer = None
-    if args.tlog:
-        from mavdob.tlog import TlogWriter, record_connection
-
-        args.tlog.parent.mkdir(parents=True, exist_ok=True)
-        writer = TlogWriter(args.tlog)
-        record_connection(conn, writer)
-    try:
-        code = bridge.run()
-    finally:
-        if writer is not None:
-            writer.close()
-        conn.close()
-    summary = bridge.summary()
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(summary, indent=2))
-    if args.record:
-        import numpy as np
-
-        args.record.parent.mkdir(parents=True, exist_ok=True)
-        np.savez(args.record, **bridge.record_arrays())
-    # Outputs are written: from here on a late SIGTERM/SIGINT must not turn a clean exit into a
-    # kill (Python restores the default handlers while it shuts down, unless they are ignored).
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    code, summary = serve(conn, bridge, bridge.run, args.tlog, args.json, args.record)
     rate_text = f"{summary['steps_per_s']:.0f} steps/s" if summary["steps_per_s"] else "-"
     print(
         f"mavdob-sim: {summary['status']}: {summary['steps']}/{summary['steps_planned']} steps in "
