@@ -102,15 +102,19 @@ class FrameFactory:
 
         ids = (SIM_SYSTEM_ID, SIM_COMPONENT_ID) if target == "controller" else (CONTROLLER_SYSTEM_ID, CONTROLLER_COMPONENT_ID)
         self.mav = D.MAVLink(None, srcSystem=ids[0], srcComponent=ids[1])
+        self.stranger = D.MAVLink(None, srcSystem=42, srcComponent=ids[1])  # not on the allow-list
         self.types = PEER_TYPES[target]
         self.time_usec = 1
 
-    def pack(self, msg) -> bytes:
+    def pack(self, msg, rng: np.random.Generator | None = None) -> bytes:
+        """Packed as the peer would; with ``rng``, one in ten as MAVLink 1 and one in ten from a stranger."""
+        u = 1.0 if rng is None else rng.random()
+        mav = self.stranger if u < 0.1 else self.mav
         try:
-            data = bytes(msg.pack(self.mav))
+            data = bytes(msg.pack(mav, force_mavlink1=0.1 <= u < 0.2))
         except (struct.error, OverflowError, ValueError, TypeError):
             return b""  # a field value pymavlink itself cannot pack: not an input a peer can send
-        self.mav.seq = (self.mav.seq + 1) % 256
+        mav.seq = (mav.seq + 1) % 256
         return data
 
     def genuine(self, rng: np.random.Generator) -> bytes:
@@ -133,7 +137,7 @@ class FrameFactory:
         return self.pack(msg)
 
     def field_fuzzed(self, rng: np.random.Generator) -> bytes:
-        return self.pack(random_message(self.types[rng.integers(len(self.types))], rng))
+        return self.pack(random_message(self.types[rng.integers(len(self.types))], rng), rng)
 
     def sample(self, rng: np.random.Generator) -> list[bytes]:
         """The frames of one sample, in the order the peer sends them."""
