@@ -102,11 +102,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    from .connection import link_setup, load_link_key, open_link, serve
+    from .connection import open_process_link, serve
     from .guard import CONTROLLER
     from .link import DEFAULT_HOME
     from .node import CONTROLLER_COMPONENT_ID, CONTROLLER_SYSTEM_ID, ControllerNode, FailsafeParams
-    from .signing import CONTROLLER_LINK_ID, KeyFileError
+    from .signing import CONTROLLER_LINK_ID
 
     def log(text: str) -> None:
         print(f"mavdob controller: {text}", file=sys.stderr, flush=True)
@@ -119,17 +119,11 @@ def run(args) -> int:
     if args.rate is not None and not 10.0 <= args.rate <= 20000.0:
         print(f"mavdob controller: --rate must be in [10, 20000] Hz, got {args.rate:g}", file=sys.stderr)
         return 2
-    try:
-        key = load_link_key(args, log)
-    except KeyFileError as exc:
-        log(str(exc))
+    opened = open_process_link(args, CONTROLLER_SYSTEM_ID, CONTROLLER_COMPONENT_ID, CONTROLLER, CONTROLLER_LINK_ID, log,
+                               "mavdob controller")
+    if opened is None:
         return 2
-    try:
-        conn = open_link(args.connect, CONTROLLER_SYSTEM_ID, CONTROLLER_COMPONENT_ID)
-    except (OSError, ValueError) as exc:
-        print(f"mavdob controller: cannot open {args.connect}: {exc}", file=sys.stderr)
-        return 2
-    guard = link_setup(key, conn, args.allow_peer, CONTROLLER, CONTROLLER_LINK_ID, log)
+    conn, guard = opened
     node = ControllerNode(
         conn,
         scenario,

@@ -368,6 +368,24 @@ def link_setup(key: bytes | None, conn: Any, allow, profile, link_id: int, log) 
     return InboundGuard.for_connection(profile, conn, allow, log=log)
 
 
+def open_process_link(args, system_id: int, component_id: int, profile, link_id: int, log, prog: str):
+    """A process's link from its --signing-key, --connect and --allow-peer: (conn, guard), or None
+    after saying why on stderr.  The key file is read before any socket is opened."""
+    from .signing import KeyFileError
+
+    try:
+        key = load_link_key(args, log)
+    except KeyFileError as exc:
+        log(str(exc))
+        return None
+    try:
+        conn = open_link(args.connect, system_id, component_id)
+    except (OSError, ValueError) as exc:
+        print(f"{prog}: cannot open {args.connect}: {exc}", file=sys.stderr)
+        return None
+    return conn, link_setup(key, conn, args.allow_peer, profile, link_id, log)
+
+
 def serve(conn: Any, process: Any, run: Callable[[], Any], tlog=None, json_path=None, record_path=None) -> tuple[Any, dict]:
     """Run a process loop on its connection, the same way for both processes.
 

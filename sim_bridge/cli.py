@@ -122,9 +122,9 @@ def main(argv=None) -> int:
         print(f"mavdob-sim: --rate must be in [10, 20000] Hz, got {rate:g}", file=sys.stderr)
         return 2
 
-    from mavdob.connection import link_setup, load_link_key, open_link, serve
+    from mavdob.connection import open_process_link, serve
     from mavdob.guard import SIMULATOR
-    from mavdob.signing import SIMULATOR_LINK_ID, KeyFileError
+    from mavdob.signing import SIMULATOR_LINK_ID
 
     from .bridge import SIM_COMPONENT_ID, SIM_SYSTEM_ID, BridgeOptions, SimBridge
 
@@ -145,17 +145,10 @@ def main(argv=None) -> int:
         controller_timeout_s=args.controller_timeout,
         status_every_s=args.status_every,
     )
-    try:
-        key = load_link_key(args, log)
-    except KeyFileError as exc:
-        log(str(exc))
+    opened = open_process_link(args, SIM_SYSTEM_ID, SIM_COMPONENT_ID, SIMULATOR, SIMULATOR_LINK_ID, log, "mavdob-sim")
+    if opened is None:
         return 2
-    try:
-        conn = open_link(args.connect, SIM_SYSTEM_ID, SIM_COMPONENT_ID)
-    except (OSError, ValueError) as exc:
-        print(f"mavdob-sim: cannot open {args.connect}: {exc}", file=sys.stderr)
-        return 2
-    guard = link_setup(key, conn, args.allow_peer, SIMULATOR, SIMULATOR_LINK_ID, log)
+    conn, guard = opened
     bridge = SimBridge(conn, scenario, scenario.seed if args.seed is None else args.seed, options, log=log, guard=guard)
 
     code, summary = serve(conn, bridge, bridge.run, args.tlog, args.json, args.record)
