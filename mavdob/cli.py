@@ -45,13 +45,13 @@ def main(argv=None) -> int:
         if name == wanted:
             module = importlib.import_module(module_name)
             p = sub.add_parser(
-                name, help=module.HELP, description=module.HELP,
+                name, help=_escaped(module.HELP), description=module.HELP,
                 epilog=getattr(module, "EXAMPLE", None), formatter_class=argparse.RawDescriptionHelpFormatter,
             )
             module.add_arguments(p)
             p.set_defaults(_run=module.run)
         else:
-            sub.add_parser(name, help=_first_line(module_name))
+            sub.add_parser(name, help=_escaped(_first_line(module_name)))
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help()
@@ -62,6 +62,11 @@ def main(argv=None) -> int:
         # Output piped into e.g. 'head', which closed early: not an error of ours.
         sys.stderr.close()
         return 0
+
+
+def _escaped(text: str) -> str:
+    """argparse %-formats help strings (not descriptions): a literal % must be doubled."""
+    return text.replace("%", "%%")
 
 
 def _first_line(module_name: str) -> str:
