@@ -20,6 +20,17 @@ def parse_observers(text: str) -> list[str]:
     return names
 
 
+def positive_arg(text: str) -> float:
+    """argparse type: a finite number > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not 0 < value < float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
+    return value
+
+
 def scenario_from_args(name_or_path: str, duration_s: float | None, prog: str) -> Scenario | None:
     """Load a scenario (and override its duration); on a bad file print why and return None."""
     try:

@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from .cmd_common import positive_arg
 from .config import OBSERVER_NAMES, ConfigError, load_scenario
 
 HELP = "run the controller as a MAVLink HIL autopilot: HIL_SENSOR in, HIL_ACTUATOR_CONTROLS out"
@@ -42,13 +43,6 @@ a new session: fresh core, state and answers.
 """
 
 
-def _positive(text: str) -> float:
-    value = float(text)
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
-    return value
-
-
 def _home(text: str):
     from .link import GeoPoint
 
@@ -73,7 +67,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="built-in name (paper, realistic, px4x) or a TOML file: nominal vehicle, gains, observer "
                         "spec and set point, as in-process runs use them (default: paper)")
     p.add_argument("--observer", choices=OBSERVER_NAMES, default="proposed", help="disturbance observer (default: proposed)")
-    p.add_argument("--rate", type=_positive,
+    p.add_argument("--rate", type=positive_arg,
                    help="control rate, Hz: discretise the filters for it at start-up; without it the period is "
                         "the time_usec step of the first two HIL_SENSORs, and the first is answered with hover")
     p.add_argument("--state-source", choices=("auto", "attitude", "hil-state"), default="auto",
@@ -90,11 +84,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", type=Path, help="write the summary counters here on exit")
     p.add_argument("--record", type=Path, help="write per answered sample: t_usec, euler_d_nwu, f_hat, tau_hat, "
                    "omega_cmd, core_updated, saturated (.npz)")
-    p.add_argument("--max-runtime", type=_positive, help="stop after this many seconds of wall time")
-    p.add_argument("--link-timeout", type=_positive, default=5.0,
+    p.add_argument("--max-runtime", type=positive_arg, help="stop after this many seconds of wall time")
+    p.add_argument("--link-timeout", type=positive_arg, default=5.0,
                    help="stop when nothing has come from the simulator for this many seconds after first contact (default: 5)")
     add_link_arguments(p, DEFAULT_CONTROLLER_ALLOW, "simulator (who may feed sensors)")
-    p.add_argument("--state-timeout", type=_positive, default=0.05, metavar="S",
+    p.add_argument("--state-timeout", type=positive_arg, default=0.05, metavar="S",
                    help="a state (ATTITUDE + LOCAL_POSITION_NED or HIL_STATE_QUATERNION) older than this many seconds "
                         "of sample time is stale: keep it above the state's period (default: 0.05)")
     p.add_argument("--hold-time", type=non_negative_arg, default=0.2, metavar="S",

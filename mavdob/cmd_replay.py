@@ -12,6 +12,7 @@ import json
 import sys
 from pathlib import Path
 
+from .cmd_common import positive_arg
 from .config import OBSERVER_NAMES, ConfigError
 
 HELP = "replay a MAVLink capture (.tlog): re-run the controller on our own link, or the observers on an autopilot's"
@@ -45,18 +46,8 @@ def _observer(text: str) -> str:
     return text
 
 
-def _positive(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not v > 0 or v != v or v == float("inf"):
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
-    return v
-
-
 def _rate(text: str):
-    return "samples" if text == "samples" else _positive(text)
+    return "samples" if text == "samples" else positive_arg(text)
 
 
 def _home(text: str):
@@ -65,17 +56,9 @@ def _home(text: str):
     return controller_home(text)
 
 
-def _speed(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not v >= 0 or v == float("inf"):
-        raise argparse.ArgumentTypeError(f"must be >= 0 (0: as fast as possible), got {text!r}")
-    return v
-
-
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from .connection import non_negative_arg  # here, not at the top: it loads pymavlink
+
     p.add_argument("capture", type=Path, metavar="CAPTURE.tlog", help="the telemetry log to replay")
     p.add_argument("--scenario", metavar="NAME|PATH",
                    help="own link: the scenario the capture was recorded with (default: paper); "
@@ -101,7 +84,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--plots", type=Path, metavar="DIR", help="write PNG figures to this folder (needs matplotlib)")
     p.add_argument("--play", metavar="CONNECTION",
                    help="play the capture into a pymavlink connection instead, e.g. udpout:127.0.0.1:14550")
-    p.add_argument("--speed", type=_speed, default=1.0, metavar="X",
+    p.add_argument("--speed", type=non_negative_arg, default=1.0, metavar="X",
                    help="with --play: 1 = recorded speed (default), 2 = twice as fast, 0 = as fast as possible")
 
 

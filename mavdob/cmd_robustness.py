@@ -12,7 +12,7 @@ import json
 import sys
 from pathlib import Path
 
-from .cmd_common import scenario_from_args
+from .cmd_common import positive_arg, scenario_from_args
 from .config import OBSERVER_NAMES
 from .robustness import BURST_FAULTS, CASES, DEFAULT_CASES, JITTER_FAULTS, parse_cases
 
@@ -39,13 +39,6 @@ examples:
 """
 
 
-def _positive(text: str) -> float:
-    value = float(text)
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
-    return value
-
-
 def _cases(text: str):
     try:
         return parse_cases(text)
@@ -58,9 +51,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--observer", choices=OBSERVER_NAMES, default="proposed", help="disturbance observer (default: proposed)")
     p.add_argument("--cases", type=_cases, default=[CASES[n] for n in DEFAULT_CASES],
                    help=f"comma-separated subset of {','.join(CASES)} (default: all)")
-    p.add_argument("--duration", type=_positive, default=DEFAULT_DURATION_S,
+    p.add_argument("--duration", type=positive_arg, default=DEFAULT_DURATION_S,
                    help=f"seconds of real time per case (default: {DEFAULT_DURATION_S:g})")
-    p.add_argument("--rate", type=_positive, default=DEFAULT_RATE_HZ,
+    p.add_argument("--rate", type=positive_arg, default=DEFAULT_RATE_HZ,
                    help=f"link and control rate, Hz, for both processes (default: {DEFAULT_RATE_HZ:g}; the "
                         "scenario's 1 kHz misses most deadlines in real time on a small machine)")
     p.add_argument("--seed", type=int, default=1, help="the proxy's fault seed, the same for every case (default: 1)")
