@@ -17,7 +17,7 @@ import math
 
 import numpy as np
 
-from .params import VehicleParams
+from mavdob.params import VehicleParams
 
 
 def rotor_layout(frame: str, arm_length_m: float) -> tuple[np.ndarray, np.ndarray]:

@@ -14,7 +14,7 @@ import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .params import ControllerParams, Gains, VehicleParams
+from mavdob.params import ControllerParams, Gains, VehicleParams
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 AXES = ("x", "y", "z", "phi", "theta", "psi")

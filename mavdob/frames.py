@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from ._jit import jit, preload
+from mavdob._jit import jit, preload
 
 
 def flip_yz(v) -> np.ndarray:

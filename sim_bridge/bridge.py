@@ -38,10 +38,10 @@ in --record.)  The magnetometer, barometer, temperature and airspeed fields are 
 functions of the true state (sensors.py has no noise model for them).
 
 Rotors.  controls[0..3] are rotors 1..4 in the airframe's order (airframe.py), c = omega / omega_max
-(link.omega_to_control).  A command without MAV_MODE_FLAG_SAFETY_ARMED stops the rotors: omega = 0.
+(codec.omega_to_control).  A command without MAV_MODE_FLAG_SAFETY_ARMED stops the rotors: omega = 0.
 
-Input.  Everything received goes through ``mavdob/connection.py``'s ``Receiver`` and the
-simulator's ``mavdob.guard.InboundGuard``.  Only the allow-listed controller (default 1:1) may
+Input.  Everything received goes through ``mavdob/link/connection.py``'s ``Receiver`` and the
+simulator's ``mavdob.link.guard.InboundGuard``.  Only the allow-listed controller (default 1:1) may
 command the rotors.  HIL_ACTUATOR_CONTROLS must answer a sample that was sent (else
 unexpected_reply) and carry finite controls in [-1, 1].  COMMAND_LONG is honoured only for
 MAV_CMD_SET_MESSAGE_INTERVAL of the streams above.  Other commands are refused, counted and
@@ -72,11 +72,11 @@ from typing import Any, Callable
 
 import numpy as np
 
-from mavdob import link
+from mavdob.link import codec
 from mavdob.config import Scenario
 from mavdob.frames import euler_nwu_to_ned, rotation_zyx
-from mavdob.connection import LinkClosed, Receiver, peer_known
-from mavdob.guard import DEFAULT_SIMULATOR_ALLOW, REFUSED_COMMAND, SIMULATOR, AllowList, InboundGuard, StatusTicker
+from mavdob.link.connection import LinkClosed, Receiver, peer_known
+from mavdob.link.guard import DEFAULT_SIMULATOR_ALLOW, REFUSED_COMMAND, SIMULATOR, AllowList, InboundGuard, StatusTicker
 
 from .sensors import isa_pressure_hpa, isa_temperature_c, magnetometer_frd_gauss, pressure_altitude_m
 from .simulator import Simulator
@@ -90,7 +90,7 @@ ISA_GAS_CONSTANT_J_KG_K = 287.05
 DIVERGED_POSITION_M = 100.0  # as experiment.DIVERGED_POSITION_M: the vehicle has left hover for good
 DIVERGED_ANGLE_RAD = math.pi / 2
 
-D = link.DIALECT
+D = codec.DIALECT
 MSG_HEARTBEAT = D.MAVLINK_MSG_ID_HEARTBEAT
 MSG_ATTITUDE = D.MAVLINK_MSG_ID_ATTITUDE
 MSG_LOCAL_POSITION_NED = D.MAVLINK_MSG_ID_LOCAL_POSITION_NED
@@ -120,7 +120,7 @@ class BridgeOptions:
     reply_timeout_s: float = 1.0
     start_timeout_s: float = 30.0
     resend_interval_s: float = 0.2  # lockstep, after the first answer; 0 = never
-    home: link.GeoPoint = link.DEFAULT_HOME
+    home: codec.GeoPoint = codec.DEFAULT_HOME
     hold_time_s: float = 0.2  # sim time a command is held without a newer answer, then the rotors idle
     controller_timeout_s: float = 30.0  # wall time without anything from the controller: exit 5
     status_every_s: float = 0.0  # wall seconds between status lines (0: none; the CLI's default is 5)
@@ -213,8 +213,8 @@ class SimBridge:
         self.flight_time_s = 0.0  # from the first answer to the end: what steps_per_s is measured over
         self.first_reply_wall: float | None = None
         # The command held: the hover speeds the simulator starts with, until the first answer.
-        self.held = link.ActuatorCommand(time_usec=-1, omega_rad_s=self.sim.omega_cmd.copy(), armed=True, lockstep=False)
-        self.fresh: link.ActuatorCommand | None = None
+        self.held = codec.ActuatorCommand(time_usec=-1, omega_rad_s=self.sim.omega_cmd.copy(), armed=True, lockstep=False)
+        self.fresh: codec.ActuatorCommand | None = None
         self.current_usec = -1
         self.first_reply = False
         self.controller_lockstep_flag: bool | None = None
@@ -246,7 +246,7 @@ class SimBridge:
         # A simulator, not an autopilot: MAV_AUTOPILOT_INVALID, as non-flight-controller components say.
         return D.MAVLink_heartbeat_message(D.MAV_TYPE_QUADROTOR, D.MAV_AUTOPILOT_INVALID, D.MAV_MODE_FLAG_HIL_ENABLED, 0, D.MAV_STATE_ACTIVE, 3)
 
-    def _sensor_extras(self) -> link.SensorExtras:
+    def _sensor_extras(self) -> codec.SensorExtras:
         """Magnetometer, barometer, temperature, airspeed: noise-free, from the true state."""
         state = self.sim.state
         euler = state[6:9]
@@ -255,13 +255,13 @@ class SimBridge:
         t_c = isa_temperature_c(altitude)
         rho = p_hpa * 100.0 / (ISA_GAS_CONSTANT_J_KG_K * (t_c + 273.15))
         u_forward = float((rotation_zyx(*euler).T @ state[3:6])[0])  # body x velocity, still air
-        return link.SensorExtras(
+        return codec.SensorExtras(
             mag_frd_gauss=magnetometer_frd_gauss(euler_nwu_to_ned(euler)),
             abs_pressure_hpa=p_hpa,
             diff_pressure_hpa=0.5 * rho * u_forward * u_forward / 100.0,
             pressure_alt_m=pressure_altitude_m(p_hpa),
             temperature_c=t_c,
-            fields_updated=link.HIL_SENSOR_ALL,  # every field is computed afresh each sample
+            fields_updated=codec.HIL_SENSOR_ALL,  # every field is computed afresh each sample
         )
 
     def sample_messages(self, k: int, m) -> list:
@@ -273,16 +273,16 @@ class SimBridge:
         if s[MSG_HEARTBEAT].due(k):
             out.append(self._heartbeat())
         if s[MSG_HIL_GPS].due(k):
-            out.append(link.encode_hil_gps(t, m.pos_world_m, m.vel_world_m_s, home,
+            out.append(codec.encode_hil_gps(t, m.pos_world_m, m.vel_world_m_s, home,
                                            eph_m=max(self.scenario.noise.position_std_m, 0.01),
                                            epv_m=max(self.scenario.noise.position_std_m, 0.01)))
         if s[MSG_HIL_STATE_QUATERNION].due(k):
-            out.append(link.encode_hil_state_quaternion(t, m, home))
+            out.append(codec.encode_hil_state_quaternion(t, m, home))
         if s[MSG_ATTITUDE].due(k):
-            out.append(link.encode_attitude(t, m))
+            out.append(codec.encode_attitude(t, m))
         if s[MSG_LOCAL_POSITION_NED].due(k):
-            out.append(link.encode_local_position_ned(t, m))
-        out.append(link.encode_hil_sensor(t, m, self._sensor_extras()))
+            out.append(codec.encode_local_position_ned(t, m))
+        out.append(codec.encode_hil_sensor(t, m, self._sensor_extras()))
         return out
 
     # -- incoming ------------------------------------------------------------------------------
@@ -328,7 +328,7 @@ class SimBridge:
             self._on_command(msg)
 
     def _on_actuators(self, msg) -> None:
-        cmd = link.decode_actuator_controls(msg, self.vehicle)
+        cmd = codec.decode_actuator_controls(msg, self.vehicle)
         self.controller_lockstep_flag = cmd.lockstep
         c = self.counters
         if cmd.time_usec == self.current_usec:
@@ -441,7 +441,7 @@ class SimBridge:
             for msg in self._poll(left):
                 self.handle(msg)
 
-    def _command_for_step(self) -> link.ActuatorCommand:
+    def _command_for_step(self) -> codec.ActuatorCommand:
         """The held command, or idling rotors once it is more than hold_time_s of sim time old."""
         cmd = self.held
         age_us = self.current_usec - cmd.time_usec
@@ -456,7 +456,7 @@ class SimBridge:
                              f"(hold time {self.options.hold_time_s:g} s): idling the rotors at "
                              f"{self.idle_omega[0]:g} rad/s")
             self.rows["idle"].append(True)
-            return link.ActuatorCommand(cmd.time_usec, self.idle_omega.copy(), armed=True, lockstep=cmd.lockstep)
+            return codec.ActuatorCommand(cmd.time_usec, self.idle_omega.copy(), armed=True, lockstep=cmd.lockstep)
         if self.idling:
             self.idling = False
             if self.counters.idle_episodes <= 10:
@@ -464,7 +464,7 @@ class SimBridge:
         self.rows["idle"].append(False)
         return cmd
 
-    def _apply(self, cmd: link.ActuatorCommand) -> None:
+    def _apply(self, cmd: codec.ActuatorCommand) -> None:
         """One control period with ``cmd`` held; a disarmed command stops the rotors."""
         omega = cmd.omega_rad_s
         model = self.sim.model

@@ -54,8 +54,8 @@ def _positive(text: str) -> float:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from mavdob.connection import add_link_arguments, connect_arg, non_negative_arg
-    from mavdob.guard import DEFAULT_SIMULATOR_ALLOW
+    from mavdob.link.args import add_link_arguments, connect_arg, non_negative_arg
+    from mavdob.link.identity import DEFAULT_SIMULATOR_ALLOW
 
     p = argparse.ArgumentParser(
         prog="mavdob-sim",
@@ -122,9 +122,9 @@ def main(argv=None) -> int:
         print(f"mavdob-sim: --rate must be in [10, 20000] Hz, got {rate:g}", file=sys.stderr)
         return 2
 
-    from mavdob.connection import open_process_link, serve
-    from mavdob.guard import SIMULATOR
-    from mavdob.signing import SIMULATOR_LINK_ID
+    from mavdob.link.connection import open_process_link, serve
+    from mavdob.link.guard import SIMULATOR
+    from mavdob.link.signing import SIMULATOR_LINK_ID
 
     from .bridge import SIM_COMPONENT_ID, SIM_SYSTEM_ID, BridgeOptions, SimBridge
 

@@ -12,7 +12,7 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as apm
 
-from mavdob.capture import Capture, autopilot_signals, read_tlog
+from mavdob.captures.reader import Capture, autopilot_signals, read_tlog
 from mavdob.frames import rotation_zyx, wrap_pi
 
 PUNIT = "Punit-154_BlackBox-Parser_mav.tlog"

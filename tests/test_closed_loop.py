@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from mavdob.config import OBSERVER_NAMES, load_scenario
-from mavdob.experiment import run_inprocess, summarize, table2
+from mavdob.studies.experiment import run_inprocess, summarize, table2
 
 pytestmark = pytest.mark.slow
 

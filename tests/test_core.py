@@ -1,4 +1,4 @@
-"""mavdob.core: the controller core over a lossy link (samples that never arrive)."""
+"""mavdob.control.core: the controller core over a lossy link (samples that never arrive)."""
 
 import dataclasses
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from mavdob.config import load_scenario
-from mavdob.core import ControllerCore
+from mavdob.control.core import ControllerCore
 from mavdob.signals import Measurement, interpolate
 from sim_bridge.simulator import Simulator
 

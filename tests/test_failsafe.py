@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mavdob.node import MODE_FAILSAFE, MODE_HOLD, MODE_NORMAL, MODE_STARTUP
+from mavdob.link.node import MODE_FAILSAFE, MODE_HOLD, MODE_NORMAL, MODE_STARTUP
 from test_guard import ControllerHarness, Relay, SimHarness, free_udp_port, parse_all, parser, spawn, stop, wait_bound
 
 BLACKOUT_MS = (1000, 2200)  # ATTITUDE and LOCAL_POSITION_NED stamped in [1.0, 2.2) s of sim time are lost
@@ -49,13 +49,13 @@ def test_controller_holds_then_fails_safe_then_recovers_when_state_is_lost(tmp_p
     ctl_port = free_udp_port()
     relay = Relay(ctl_port, _state_blackout_hook())
     f = {k: tmp_path / k for k in ("ctl.json", "ctl.npz", "sim.json", "sim.npz", "ctl.log", "sim.log")}
-    ctl = spawn(["-m", "mavdob.cli", "controller", "--connect", f"udpin:127.0.0.1:{ctl_port}", "--scenario", "realistic",
+    ctl = spawn(["-m", "mavdob", "controller", "--connect", f"udpin:127.0.0.1:{ctl_port}", "--scenario", "realistic",
                  "--rate", "1000", "--json", str(f["ctl.json"]), "--record", str(f["ctl.npz"]), "--max-runtime", "90"],
                 f["ctl.log"])
     sim = None
     try:
         wait_bound(ctl_port, ctl, f["ctl.log"])
-        sim = spawn(["-m", "sim_bridge.cli", "--connect", f"udpout:127.0.0.1:{relay.port}", "--scenario", "realistic",
+        sim = spawn(["-m", "sim_bridge", "--connect", f"udpout:127.0.0.1:{relay.port}", "--scenario", "realistic",
                      "--duration", "4.0", "--json", str(f["sim.json"]), "--record", str(f["sim.npz"]),
                      "--reply-timeout", "10"], f["sim.log"])
         sim_rc = sim.wait(timeout=90)
@@ -188,13 +188,13 @@ def _wait_for_step(log: Path, proc, at_least: int, timeout_s: float = 60.0) -> i
 
 
 def _controller(port: int, f: dict, name: str, extra=()) -> list[str]:
-    return ["-m", "mavdob.cli", "controller", "--connect", f"udpin:127.0.0.1:{port}", "--scenario", "realistic",
+    return ["-m", "mavdob", "controller", "--connect", f"udpin:127.0.0.1:{port}", "--scenario", "realistic",
             "--rate", "1000", "--json", str(f[f"{name}.json"]), "--record", str(f[f"{name}.npz"]),
             "--max-runtime", "120", *extra]
 
 
 def _simulator(port: int, f: dict, name: str, duration: float, extra=()) -> list[str]:
-    return ["-m", "sim_bridge.cli", "--connect", f"udpout:127.0.0.1:{port}", "--scenario", "realistic",
+    return ["-m", "sim_bridge", "--connect", f"udpout:127.0.0.1:{port}", "--scenario", "realistic",
             "--duration", str(duration), "--json", str(f[f"{name}.json"]), "--record", str(f[f"{name}.npz"]),
             "--status-every", "0.1", *extra]
 

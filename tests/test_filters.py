@@ -1,9 +1,9 @@
-"""mavdob.filters: Q filters of eq. (18)-(19) and their discretisation."""
+"""mavdob.control.filters: Q filters of eq. (18)-(19) and their discretisation."""
 
 import numpy as np
 import pytest
 
-from mavdob.filters import (
+from mavdob.control.filters import (
     DiscreteFilter,
     conventional_q,
     design_bank,

@@ -8,7 +8,7 @@ import sys
 import pytest
 
 from mavdob.config import load_scenario
-from mavdob.experiment import METRIC_KEYS, table2
+from mavdob.studies.experiment import METRIC_KEYS, table2
 
 pytestmark = pytest.mark.slow
 
@@ -22,7 +22,7 @@ RTOL = 1e-4
 
 def test_two_process_table_matches_in_process(tmp_path):
     out = tmp_path / "fly.json"
-    cmd = [sys.executable, "-m", "mavdob.cli", "fly", "--duration", "1", "--observers", "conventional,proposed",
+    cmd = [sys.executable, "-m", "mavdob", "fly", "--duration", "1", "--observers", "conventional,proposed",
            "--out", str(tmp_path / "fly"), "--json", str(out), "--no-plots"]
     subprocess.run(cmd, check=True, timeout=300, capture_output=True)
     two = json.loads(out.read_text())

@@ -1,6 +1,6 @@
 """Property-based fuzzing (hypothesis) of both processes' receiving code, bounded for CI.
 
-Every input goes through the process's own guard and handler (mavdob.fuzz.Harness): nothing may
+Every input goes through the process's own guard and handler (mavdob.studies.fuzz.Harness): nothing may
 raise, the guard may never catch an error of its own (guard_error), and every datagram that is
 not accepted is counted under a reason.  `mavdob fuzz --count N` is the long, seeded soak.
 """
@@ -13,8 +13,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from mavdob import cli
-from mavdob.fuzz import KINDS, TARGETS, D, FrameFactory, Harness, generate, run_fuzz
+from mavdob.commands import cli
+from mavdob.studies.fuzz import KINDS, TARGETS, D, FrameFactory, Harness, generate, run_fuzz
 
 D_SETTINGS = settings(max_examples=150, deadline=None, derandomize=True,
                       suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])

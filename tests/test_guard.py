@@ -1,4 +1,4 @@
-"""mavdob.guard: every kind of bad input, sent for real over loopback UDP, is dropped and counted by
+"""mavdob.link.guard: every kind of bad input, sent for real over loopback UDP, is dropped and counted by
 reason, and the process keeps answering.
 
 The controller node and the simulator bridge run in a thread, each on its own real pymavlink socket
@@ -28,13 +28,13 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega, common
 
-from mavdob import guard as G
-from mavdob import link
+from mavdob.link import guard as G
+from mavdob.link import codec
 from mavdob.config import load_scenario
-from mavdob.connection import ConnectError, link_setup, open_link, parse_connect
-from mavdob.guard import CONTROLLER, SIMULATOR, AllowList, InboundGuard
-from mavdob.node import ControllerNode, FailsafeParams
-from mavdob.signing import CONTROLLER_LINK_ID, SIMULATOR_LINK_ID, enable_on_parser
+from mavdob.link.connection import ConnectError, link_setup, open_link, parse_connect
+from mavdob.link.guard import CONTROLLER, SIMULATOR, AllowList, InboundGuard
+from mavdob.link.node import ControllerNode, FailsafeParams
+from mavdob.link.signing import CONTROLLER_LINK_ID, SIMULATOR_LINK_ID, enable_on_parser
 from sim_bridge.bridge import BridgeOptions, SimBridge
 
 REPO = Path(__file__).resolve().parents[1]
@@ -240,7 +240,7 @@ class SimHarness:
             self.sock.sendto(d, self.sim_addr)
 
     def answer(self, t_usec: int, omega=None, **fields) -> bytes:
-        msg = link.encode_actuator_controls(t_usec, self.hover if omega is None else omega, self.vehicle)
+        msg = codec.encode_actuator_controls(t_usec, self.hover if omega is None else omega, self.vehicle)
         for name, value in fields.items():
             setattr(msg, name, value)
         return pack(self.tx, msg)
@@ -382,11 +382,11 @@ def test_parse_connect_refuses_everything_else(text):
         parse_connect(text)
 
 
-@pytest.mark.parametrize("argv_prefix", [["mavdob.cli", "controller"], ["sim_bridge.cli"]])
+@pytest.mark.parametrize("argv_prefix", [["mavdob.commands.cli", "controller"], ["sim_bridge.cli"]])
 def test_cli_refuses_a_file_as_connect_and_creates_nothing(argv_prefix, tmp_path, capsys):
     target = tmp_path / "hostile.tlog"
-    if argv_prefix[0] == "mavdob.cli":
-        from mavdob.cli import main
+    if argv_prefix[0] == "mavdob.commands.cli":
+        from mavdob.commands.cli import main
 
         argv = argv_prefix[1:]
     else:
@@ -416,16 +416,16 @@ def test_feed_never_raises_and_counts_every_drop():
     assert c.accepted == 0 and c.dropped[G.GUARD_ERROR] == 0
     assert c.dropped[G.GARBAGE] > 0 and c.dropped[G.TRUNCATED] > 0 and c.dropped[G.BAD_CRC] > 0
     # a valid message right after all that is accepted: the parser starts clean on each datagram
-    msg = link.encode_attitude(1001, _level_measurement())
+    msg = codec.encode_attitude(1001, _level_measurement())
     assert len(g.feed(pack(packer(1, 200), msg), 1e4)) == 1
 
 
 def test_check_refuses_a_message_object_built_outside_the_parser():
     g = InboundGuard(CONTROLLER, AllowList.parse("1:200"), log=lambda text: None)
-    assert not g.check(link.encode_attitude(1001, _level_measurement()), 0.0)  # never packed: sender 0:0
+    assert not g.check(codec.encode_attitude(1001, _level_measurement()), 0.0)  # never packed: sender 0:0
     assert g.last_reason == G.WRONG_SENDER
     signed = InboundGuard(CONTROLLER, AllowList.parse("1:200"), signing_key=b"k" * 32, log=lambda text: None)
-    assert not signed.check(parse_all(parser(), pack(packer(1, 200), link.encode_attitude(1001, _level_measurement())))[0], 0.0)
+    assert not signed.check(parse_all(parser(), pack(packer(1, 200), codec.encode_attitude(1001, _level_measurement())))[0], 0.0)
     assert signed.last_reason == G.UNSIGNED
 
 
@@ -484,20 +484,20 @@ def _garbage(h) -> list[bytes]:
 
 
 def _quaternion(h, q) -> list[bytes]:
-    msg = link.encode_hil_state_quaternion(h.t(1), _level_measurement())
+    msg = codec.encode_hil_state_quaternion(h.t(1), _level_measurement())
     msg.attitude_quaternion = q
     return [pack(h.tx, msg)]
 
 
 def _position(h, **fields) -> list[bytes]:
-    msg = link.encode_local_position_ned(h.t(1), _level_measurement())
+    msg = codec.encode_local_position_ned(h.t(1), _level_measurement())
     for k, v in fields.items():
         setattr(msg, k, v)
     return [pack(h.tx, msg)]
 
 
 def _attitude(h, **fields) -> list[bytes]:
-    msg = link.encode_attitude(h.t(1), _level_measurement())
+    msg = codec.encode_attitude(h.t(1), _level_measurement())
     for k, v in fields.items():
         setattr(msg, k, v)
     return [pack(h.tx, msg)]
@@ -611,9 +611,9 @@ SIM_CASES = {
     "random_bytes": (lambda h, t: _garbage(None), G.GARBAGE, 1),
     "wrong_crc": (lambda h, t: [_flip(h.answer(t), 20)], G.BAD_CRC, 1),
     "truncated": (lambda h, t: [h.answer(t)[:15]], G.TRUNCATED, 1),
-    "mavlink1": (lambda h, t: [pack(h.tx, link.encode_actuator_controls(t, h.hover, h.vehicle), mavlink1=True)], G.MAVLINK1, 1),
+    "mavlink1": (lambda h, t: [pack(h.tx, codec.encode_actuator_controls(t, h.hover, h.vehicle), mavlink1=True)], G.MAVLINK1, 1),
     "unknown_msgid": (lambda h, t: _unknown_msgid(None), G.UNKNOWN_MSGID, 1),
-    "wrong_sender": (lambda h, t: [pack(packer(9, 9), link.encode_actuator_controls(t, h.hover, h.vehicle))], G.WRONG_SENDER, 1),
+    "wrong_sender": (lambda h, t: [pack(packer(9, 9), codec.encode_actuator_controls(t, h.hover, h.vehicle))], G.WRONG_SENDER, 1),
     "ftp_and_logs": (lambda h, t: [
         pack(h.tx, common.MAVLink_file_transfer_protocol_message(0, 1, 200, [0] * 251)),
         pack(h.tx, common.MAVLink_log_request_list_message(1, 200, 0, 0xFFFF)),
@@ -705,7 +705,7 @@ def test_controller_process_counts_drops_in_json_and_on_stderr_and_opens_no_file
     log, js = tmp_path / "ctl.log", tmp_path / "ctl.json"
     work = tmp_path / "cwd"
     work.mkdir()
-    proc = spawn(["-m", "mavdob.cli", "controller", "--connect", f"udpin:127.0.0.1:{port}", "--scenario", "realistic",
+    proc = spawn(["-m", "mavdob", "controller", "--connect", f"udpin:127.0.0.1:{port}", "--scenario", "realistic",
                   "--rate", "1000", "--json", str(js), "--status-every", "0.2", "--max-runtime", "60"], log, cwd=work)
     h = None
     try:
@@ -762,7 +762,7 @@ def test_simulator_process_counts_drops_in_json(tmp_path):
     port = sock.getsockname()[1]
     work = tmp_path / "cwd"
     work.mkdir()
-    proc = spawn(["-m", "sim_bridge.cli", "--connect", f"udpout:127.0.0.1:{port}", "--scenario", "px4x",
+    proc = spawn(["-m", "sim_bridge", "--connect", f"udpout:127.0.0.1:{port}", "--scenario", "px4x",
                   "--duration", "0.02", "--json", str(js), "--reply-timeout", "10", "--resend-interval", "0",
                   "--status-every", "0.2"], log, cwd=work)
     h = SimHarness.__new__(SimHarness)  # its helpers, on our socket

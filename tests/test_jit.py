@@ -18,10 +18,12 @@ import sys
 import numpy as np
 import pytest
 
-from mavdob import controller, core, filters, frames, mixer
+from mavdob import frames
+from mavdob.control import core, filters, mixer
+from mavdob.control import laws as controller
 from mavdob._jit import is_compiled, matvec
 from mavdob.config import load_scenario
-from mavdob.experiment import run_inprocess
+from mavdob.studies.experiment import run_inprocess
 from sim_bridge import disturbances, model, sensors, simulator
 
 pytestmark = pytest.mark.skipif(not is_compiled(matvec), reason="numba absent or NUMBA_DISABLE_JIT set")
@@ -134,7 +136,7 @@ def test_core_step(rng, observer):
 CLOSED_LOOP = """
 import dataclasses, json, sys
 from mavdob.config import load_scenario
-from mavdob.experiment import run_inprocess
+from mavdob.studies.experiment import run_inprocess
 out = {}
 for scenario, observer in (("paper", "proposed"), ("realistic", "conventional")):
     sc = dataclasses.replace(load_scenario(scenario), duration_s=0.25)

@@ -1,4 +1,4 @@
-"""The MAVLink codec (mavdob/link.py): frames, units and float32 on the wire, through pymavlink's own
+"""The MAVLink codec (mavdob/link/codec.py): frames, units and float32 on the wire, through pymavlink's own
 packer and a fresh pymavlink parser.
 
 Tolerances.  MAVLink floats are IEEE float32: a 24-bit significand, so rounding to nearest is off
@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common
 
-from mavdob import link
+from mavdob.link import codec
 from mavdob.config import NoiseSpec, load_scenario
 from mavdob.frames import flip_yz
 from mavdob.signals import Measurement, omega_to_unit_command
@@ -27,9 +27,9 @@ from sim_bridge.bridge import SimBridge
 RTOL = 1e-6
 ATOL = 1e-9
 ATOL_QUAT_ANGLE_RAD = 1e-6
-HOME = link.DEFAULT_HOME
+HOME = codec.DEFAULT_HOME
 # Half a quantum of each integer field, in metres and m/s
-LAT_HALF_QUANTUM_M = 0.5e-7 * math.pi / 180 * link.EARTH_RADIUS_M  # 5.6 mm
+LAT_HALF_QUANTUM_M = 0.5e-7 * math.pi / 180 * codec.EARTH_RADIUS_M  # 5.6 mm
 LON_HALF_QUANTUM_M = LAT_HALF_QUANTUM_M * math.cos(math.radians(HOME.lat_deg))  # 3.8 mm
 ALT_HALF_QUANTUM_M = 0.5e-3
 VEL_HALF_QUANTUM_M_S = 0.5e-2
@@ -63,9 +63,9 @@ def test_measurement_round_trip_attitude_path(seed):
     m = _random_measurement(np.random.default_rng(seed))
     t = 123_456_001
     sensor, att, pos = _wire(
-        link.encode_hil_sensor(t, m, link.SensorExtras()), link.encode_attitude(t, m), link.encode_local_position_ned(t, m)
+        codec.encode_hil_sensor(t, m, codec.SensorExtras()), codec.encode_attitude(t, m), codec.encode_local_position_ned(t, m)
     )
-    back = link.measurement_from(link.decode_hil_sensor(sensor), link.state_from_attitude_position(att, pos))
+    back = codec.measurement_from(codec.decode_hil_sensor(sensor), codec.state_from_attitude_position(att, pos))
     assert back.time_s == t * 1e-6
     np.testing.assert_allclose(back.specific_force_body_m_s2, m.specific_force_body_m_s2, rtol=RTOL, atol=ATOL)
     np.testing.assert_allclose(back.omega_body_rad_s, m.omega_body_rad_s, rtol=RTOL, atol=ATOL)
@@ -73,7 +73,7 @@ def test_measurement_round_trip_attitude_path(seed):
     np.testing.assert_allclose(back.pos_world_m, m.pos_world_m, rtol=RTOL, atol=ATOL)
     np.testing.assert_allclose(back.vel_world_m_s, m.vel_world_m_s, rtol=RTOL, atol=ATOL)
     # ATTITUDE's body rates are the gyro's, in FRD
-    _, omega = link.decode_attitude(att)
+    _, omega = codec.decode_attitude(att)
     np.testing.assert_allclose(omega, m.omega_body_rad_s, rtol=RTOL, atol=ATOL)
 
 
@@ -87,7 +87,7 @@ def test_frames_on_the_wire_are_ned_frd():
         pos_world_m=np.array([1.0, 2.0, 3.0]),
         vel_world_m_s=np.array([0.4, 0.5, 0.6]),
     )
-    sensor, att, pos = _wire(link.encode_hil_sensor(1, m, link.SensorExtras()), link.encode_attitude(1, m), link.encode_local_position_ned(1, m))
+    sensor, att, pos = _wire(codec.encode_hil_sensor(1, m, codec.SensorExtras()), codec.encode_attitude(1, m), codec.encode_local_position_ned(1, m))
     np.testing.assert_allclose([sensor.xacc, sensor.yacc, sensor.zacc], [0.1, -0.2, -9.8], rtol=RTOL)
     np.testing.assert_allclose([sensor.xgyro, sensor.ygyro, sensor.zgyro], [0.01, -0.02, -0.03], rtol=RTOL)
     np.testing.assert_allclose([att.roll, att.pitch, att.yaw], [0.1, -0.2, -0.3], rtol=RTOL)
@@ -104,12 +104,12 @@ def test_wire_round_trip_from_mavlink_side(seed):
     p = rng.normal(0, 20, 3).astype(np.float32).astype(float)
     v = rng.normal(0, 3, 3).astype(np.float32).astype(float)
     sensor0, att0, pos0 = _wire(
-        common.MAVLink_hil_sensor_message(7001, *f, *w, 0.2, 0.0, 0.4, 1000.0, 0.0, 10.0, 15.0, link.HIL_SENSOR_ALL, 0),
+        common.MAVLink_hil_sensor_message(7001, *f, *w, 0.2, 0.0, 0.4, 1000.0, 0.0, 10.0, 15.0, codec.HIL_SENSOR_ALL, 0),
         common.MAVLink_attitude_message(7, *e, *w),
         common.MAVLink_local_position_ned_message(7, *p, *v),
     )
-    m = link.measurement_from(link.decode_hil_sensor(sensor0), link.state_from_attitude_position(att0, pos0))
-    sensor1, att1, pos1 = _wire(link.encode_hil_sensor(7001, m, link.SensorExtras()), link.encode_attitude(7001, m), link.encode_local_position_ned(7001, m))
+    m = codec.measurement_from(codec.decode_hil_sensor(sensor0), codec.state_from_attitude_position(att0, pos0))
+    sensor1, att1, pos1 = _wire(codec.encode_hil_sensor(7001, m, codec.SensorExtras()), codec.encode_attitude(7001, m), codec.encode_local_position_ned(7001, m))
     for name in ("xacc", "yacc", "zacc", "xgyro", "ygyro", "zgyro"):
         assert getattr(sensor1, name) == getattr(sensor0, name), name
     for name in ("roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed"):
@@ -123,8 +123,8 @@ def test_wire_round_trip_from_mavlink_side(seed):
 def test_measurement_round_trip_hil_state_path(seed):
     """Measurement -> HIL_STATE_QUATERNION -> bytes -> state: quaternion float32, the rest integer quanta."""
     m = _random_measurement(np.random.default_rng(200 + seed))
-    (msg,) = _wire(link.encode_hil_state_quaternion(5001, m, HOME))
-    s = link.decode_hil_state_quaternion(msg, HOME)
+    (msg,) = _wire(codec.encode_hil_state_quaternion(5001, m, HOME))
+    s = codec.decode_hil_state_quaternion(msg, HOME)
     assert s.time_usec == 5001
     d_euler = s.euler_nwu_rad - m.euler_rad
     d_euler[2] = (d_euler[2] + math.pi) % (2 * math.pi) - math.pi
@@ -136,7 +136,7 @@ def test_measurement_round_trip_hil_state_path(seed):
     assert err[1] <= LON_HALF_QUANTUM_M + 1e-9
     assert err[2] <= ALT_HALF_QUANTUM_M + 1e-9
     assert np.all(np.abs(s.vel_nwu_m_s - m.vel_world_m_s) <= VEL_HALF_QUANTUM_M_S + 1e-12)
-    mg = link.STANDARD_GRAVITY_M_S2 * 1e-3
+    mg = codec.STANDARD_GRAVITY_M_S2 * 1e-3
     assert np.all(np.abs(s.specific_force_flu_m_s2 - m.specific_force_body_m_s2) <= 0.5 * mg + 1e-12)
 
 
@@ -145,17 +145,17 @@ def test_hil_state_quaternion_units():
     north, west, up = 10.0, -5.0, 2.5  # NWU: 5 m east
     m = Measurement(
         time_s=0.0,
-        specific_force_body_m_s2=np.array([0.0, 0.0, link.STANDARD_GRAVITY_M_S2]),  # at rest: 1 g up, FLU
+        specific_force_body_m_s2=np.array([0.0, 0.0, codec.STANDARD_GRAVITY_M_S2]),  # at rest: 1 g up, FLU
         omega_body_rad_s=np.array([0.1, 0.2, 0.3]),
         euler_rad=np.array([0.0, 0.0, math.pi / 2]),  # nose west (NWU yaw +90 deg) = NED yaw -90 deg
         pos_world_m=np.array([north, west, up]),
         vel_world_m_s=np.array([1.23, -0.45, 0.67]),
     )
-    (msg,) = _wire(link.encode_hil_state_quaternion(42, m, HOME))
+    (msg,) = _wire(codec.encode_hil_state_quaternion(42, m, HOME))
     rad_to_e7 = 180.0 / math.pi * 1e7
-    assert msg.lat == round((HOME.lat_deg + north / link.EARTH_RADIUS_M * 180 / math.pi) * 1e7)
+    assert msg.lat == round((HOME.lat_deg + north / codec.EARTH_RADIUS_M * 180 / math.pi) * 1e7)
     east = -west
-    assert msg.lon == round(HOME.lon_deg * 1e7 + east / (link.EARTH_RADIUS_M * math.cos(math.radians(HOME.lat_deg))) * rad_to_e7)
+    assert msg.lon == round(HOME.lon_deg * 1e7 + east / (codec.EARTH_RADIUS_M * math.cos(math.radians(HOME.lat_deg))) * rad_to_e7)
     assert msg.alt == round((HOME.alt_m + up) * 1000)  # mm, up
     assert (msg.vx, msg.vy, msg.vz) == (123, 45, -67)  # cm/s NED
     assert (msg.xacc, msg.yacc, msg.zacc) == (0, 0, -1000)  # mG, FRD specific force
@@ -166,22 +166,22 @@ def test_hil_state_quaternion_units():
 
 
 def test_hil_gps_units():
-    (msg,) = _wire(link.encode_hil_gps(77, [3.0, 4.0, 1.0], [0.0, -2.0, 0.5], HOME, eph_m=0.3, epv_m=0.5))
+    (msg,) = _wire(codec.encode_hil_gps(77, [3.0, 4.0, 1.0], [0.0, -2.0, 0.5], HOME, eph_m=0.3, epv_m=0.5))
     assert msg.fix_type == 3
     assert msg.alt == round((HOME.alt_m + 1.0) * 1000)
     assert (msg.vn, msg.ve, msg.vd) == (0, 200, -50)
     assert msg.vel == 200  # ground speed cm/s
     assert msg.cog == 9000  # moving east: 90.00 deg
     assert (msg.eph, msg.epv) == (30, 50)  # cm
-    pos, vel = link.decode_hil_gps(msg, HOME)
+    pos, vel = codec.decode_hil_gps(msg, HOME)
     assert np.all(np.abs(pos - [3.0, 4.0, 1.0]) <= [LAT_HALF_QUANTUM_M, LON_HALF_QUANTUM_M, ALT_HALF_QUANTUM_M])
     np.testing.assert_allclose(vel, [0.0, -2.0, 0.5], atol=1e-12)
 
 
 def test_geodetic_round_trip():
     for ned in ([0.0, 0.0, 0.0], [123.4, -56.7, -8.9], [-1000.0, 2000.0, 30.0]):
-        lat, lon, alt = link.ned_to_geodetic(ned, HOME)
-        np.testing.assert_allclose(link.geodetic_to_ned(lat, lon, alt, HOME), ned, atol=1e-9)
+        lat, lon, alt = codec.ned_to_geodetic(ned, HOME)
+        np.testing.assert_allclose(codec.geodetic_to_ned(lat, lon, alt, HOME), ned, atol=1e-9)
 
 
 def _hover_bridge(name: str) -> SimBridge:
@@ -214,22 +214,22 @@ def test_hil_sensor_at_rest_reads_minus_g_on_frd_z_and_all_fields_fresh():
 
 
 def test_fields_updated_bits():
-    assert link.HIL_SENSOR_ALL == 0x1FFF  # bits 0-12
+    assert codec.HIL_SENSOR_ALL == 0x1FFF  # bits 0-12
     names = {
-        "ACCEL": (link.HIL_SENSOR_ACCEL, 0b111),
-        "GYRO": (link.HIL_SENSOR_GYRO, 0b111 << 3),
-        "MAG": (link.HIL_SENSOR_MAG, 0b111 << 6),
+        "ACCEL": (codec.HIL_SENSOR_ACCEL, 0b111),
+        "GYRO": (codec.HIL_SENSOR_GYRO, 0b111 << 3),
+        "MAG": (codec.HIL_SENSOR_MAG, 0b111 << 6),
         "ABS_PRESSURE": (common.HIL_SENSOR_UPDATED_ABS_PRESSURE, 1 << 9),
-        "DIFF_PRESSURE": (link.HIL_SENSOR_DIFF_PRESSURE, 1 << 10),
+        "DIFF_PRESSURE": (codec.HIL_SENSOR_DIFF_PRESSURE, 1 << 10),
         "PRESSURE_ALT": (common.HIL_SENSOR_UPDATED_PRESSURE_ALT, 1 << 11),
         "TEMPERATURE": (common.HIL_SENSOR_UPDATED_TEMPERATURE, 1 << 12),
     }
     for name, (have, want) in names.items():
         assert have == want, name
     m = _random_measurement(np.random.default_rng(0))
-    (msg,) = _wire(link.encode_hil_sensor(5, m, link.SensorExtras(fields_updated=link.HIL_SENSOR_ACCEL | link.HIL_SENSOR_GYRO)))
+    (msg,) = _wire(codec.encode_hil_sensor(5, m, codec.SensorExtras(fields_updated=codec.HIL_SENSOR_ACCEL | codec.HIL_SENSOR_GYRO)))
     assert msg.fields_updated == 0b111111
-    assert link.decode_hil_sensor(msg).extras.fields_updated == 0b111111
+    assert codec.decode_hil_sensor(msg).extras.fields_updated == 0b111111
     bridge = _hover_bridge("paper")
     (msg,) = _wire(bridge.sample_messages(3, bridge.sim.measure())[-1])
     assert msg.fields_updated == 0x1FFF
@@ -255,50 +255,50 @@ def test_sample_order_and_streams():
 def test_actuator_controls_round_trip_reversible_rotors():
     """The paper's limit-free vehicle: omega in [-omega_max, omega_max], c = omega / omega_max in [-1, 1]."""
     v = load_scenario("paper").vehicle
-    assert v.omega_min_rad_s < 0 and link.control_range(v) == (-1.0, 1.0)
+    assert v.omega_min_rad_s < 0 and codec.control_range(v) == (-1.0, 1.0)
     omega = np.array([283.1234, -150.5, 9999.0, -10000.0])
-    (msg,) = _wire(link.encode_actuator_controls(9001, omega, v))
+    (msg,) = _wire(codec.encode_actuator_controls(9001, omega, v))
     np.testing.assert_allclose(msg.controls[0:4], omega / v.omega_max_rad_s, rtol=RTOL)
     assert msg.controls[4:] == [0.0] * 12
-    cmd = link.decode_actuator_controls(msg, v)
+    cmd = codec.decode_actuator_controls(msg, v)
     assert cmd.time_usec == 9001 and cmd.armed and cmd.lockstep
     assert msg.mode & common.MAV_MODE_FLAG_SAFETY_ARMED and msg.flags & 1
     # float32 of c, times omega_max: relative 6e-8 of omega_max at worst
     np.testing.assert_allclose(cmd.omega_rad_s, omega, rtol=RTOL, atol=RTOL * v.omega_max_rad_s)
     # beyond the range: clipped, both ways
-    (msg,) = _wire(link.encode_actuator_controls(1, [2e4, -2e4, 0.0, 1.0], v))
+    (msg,) = _wire(codec.encode_actuator_controls(1, [2e4, -2e4, 0.0, 1.0], v))
     assert msg.controls[0:2] == [1.0, -1.0]
 
 
 def test_actuator_controls_round_trip_ordinary_rotors():
     v = load_scenario("px4x").vehicle
-    lo, hi = link.control_range(v)
+    lo, hi = codec.control_range(v)
     assert lo == pytest.approx(100.0 / 900.0) and hi == 1.0
     omega = np.array([572.0, 100.0, 900.0, 640.5])
-    (msg,) = _wire(link.encode_actuator_controls(5, omega, v, armed=False, lockstep=False))
+    (msg,) = _wire(codec.encode_actuator_controls(5, omega, v, armed=False, lockstep=False))
     assert all(0.0 <= c <= 1.0 for c in msg.controls[0:4])
     # inside the range it is the shared rule of signals.omega_to_unit_command
     np.testing.assert_allclose(msg.controls[0:4], omega_to_unit_command(omega, v.omega_max_rad_s), rtol=RTOL)
-    cmd = link.decode_actuator_controls(msg, v)
+    cmd = codec.decode_actuator_controls(msg, v)
     assert not cmd.armed and not cmd.lockstep
     np.testing.assert_allclose(cmd.omega_rad_s, omega, rtol=RTOL)
     # below idle: clipped to omega_min; a PX4-style 0 decodes to idle (the disarm flag is what stops rotors)
-    (msg,) = _wire(link.encode_actuator_controls(5, [0.0, 50.0, 1000.0, 300.0], v))
-    np.testing.assert_allclose(link.decode_actuator_controls(msg, v).omega_rad_s, [100.0, 100.0, 900.0, 300.0], rtol=RTOL)
+    (msg,) = _wire(codec.encode_actuator_controls(5, [0.0, 50.0, 1000.0, 300.0], v))
+    np.testing.assert_allclose(codec.decode_actuator_controls(msg, v).omega_rad_s, [100.0, 100.0, 900.0, 300.0], rtol=RTOL)
 
 
 def test_disarmed_command_stops_the_rotors():
     """A HIL_ACTUATOR_CONTROLS without MAV_MODE_FLAG_SAFETY_ARMED: omega = 0, below the idle clamp."""
     bridge = _hover_bridge("px4x")
     v = bridge.vehicle
-    (msg,) = _wire(link.encode_actuator_controls(1, [572.0] * 4, v, armed=False))
-    cmd = link.decode_actuator_controls(msg, v)
+    (msg,) = _wire(codec.encode_actuator_controls(1, [572.0] * 4, v, armed=False))
+    cmd = codec.decode_actuator_controls(msg, v)
     bridge._apply(cmd)
     np.testing.assert_array_equal(bridge.sim.omega_cmd, 0.0)
     assert bridge.sim.model.w_min == v.omega_min_rad_s  # the idle clamp is back for armed commands
     assert bridge.counters.disarmed_steps == 1
-    (msg,) = _wire(link.encode_actuator_controls(2, [50.0] * 4, v, armed=True))
-    bridge._apply(link.decode_actuator_controls(msg, v))
+    (msg,) = _wire(codec.encode_actuator_controls(2, [50.0] * 4, v, armed=True))
+    bridge._apply(codec.decode_actuator_controls(msg, v))
     np.testing.assert_allclose(bridge.sim.omega_cmd, v.omega_min_rad_s)
 
 

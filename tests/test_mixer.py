@@ -1,9 +1,9 @@
-"""mavdob.mixer: the inverse of eq. (10) and its saturation priority."""
+"""mavdob.control.mixer: the inverse of eq. (10) and its saturation priority."""
 
 import numpy as np
 import pytest
 
-from mavdob.mixer import Mixer
+from mavdob.control.mixer import Mixer
 from mavdob.params import VehicleParams
 
 LIMITED = VehicleParams(omega_min_rad_s=100.0, omega_max_rad_s=450.0)

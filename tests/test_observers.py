@@ -1,11 +1,11 @@
-"""mavdob.observers: AbDOB (eq. 20) and VbDOB (eq. 33) recover known disturbances on the nominal plant."""
+"""mavdob.control.observers: AbDOB (eq. 20) and VbDOB (eq. 33) recover known disturbances on the nominal plant."""
 
 import numpy as np
 import pytest
 
 from mavdob.config import load_scenario
-from mavdob.filters import StateSpace
-from mavdob.observers import AccelerationDOB, VelocityDOB, q_filter, velocity_dob_system
+from mavdob.control.filters import StateSpace
+from mavdob.control.observers import AccelerationDOB, VelocityDOB, q_filter, velocity_dob_system
 
 DT = 1e-3
 SPEC = load_scenario("paper").observers  # the paper scenario's Q filters

@@ -1,4 +1,4 @@
-"""Figures of a Table II study (mavdob.plots): every file a real PNG, and the Bode data sound."""
+"""Figures of a Table II study (mavdob.studies.plots): every file a real PNG, and the Bode data sound."""
 
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ import pytest
 
 pytest.importorskip("matplotlib")
 
-from mavdob import plots  # noqa: E402
+from mavdob.studies import plots  # noqa: E402
 from mavdob.config import load_scenario  # noqa: E402
-from mavdob.experiment import run_inprocess  # noqa: E402
+from mavdob.studies.experiment import run_inprocess  # noqa: E402
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 OBSERVERS = ("conventional", "proposed")

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from mavdob.config import load_scenario
-from mavdob.experiment import run_inprocess
+from mavdob.studies.experiment import run_inprocess
 
 REPO = Path(__file__).resolve().parents[1]
 DURATION_S = 3.0
@@ -103,10 +103,10 @@ def run_pair(
     listen, speak = (f"udpin:127.0.0.1:{port}", f"udpout:127.0.0.1:{port}") if transport == "udp" else (
         f"tcpin:127.0.0.1:{port}", f"tcp:127.0.0.1:{port}")
     files = {k: out / f"{k}" for k in ("sim.npz", "sim.json", "sim.tlog", "ctl.npz", "ctl.json", "ctl.tlog", "sim.log", "ctl.log")}
-    sim_cmd = [sys.executable, "-m", "sim_bridge.cli", "--scenario", scenario, "--duration", str(DURATION_S),
+    sim_cmd = [sys.executable, "-m", "sim_bridge", "--scenario", scenario, "--duration", str(DURATION_S),
                "--record", str(files["sim.npz"]), "--json", str(files["sim.json"]), "--tlog", str(files["sim.tlog"]),
                "--start-timeout", "30", *sim_args]
-    ctl_cmd = [sys.executable, "-m", "mavdob.cli", "controller", "--scenario", scenario,
+    ctl_cmd = [sys.executable, "-m", "mavdob", "controller", "--scenario", scenario,
                "--record", str(files["ctl.npz"]), "--json", str(files["ctl.json"]), "--tlog", str(files["ctl.tlog"]),
                "--max-runtime", str(SIM_TIMEOUT_S + 30), *ctl_args]
     procs: list[subprocess.Popen] = []

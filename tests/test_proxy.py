@@ -1,4 +1,4 @@
-"""mavdob.proxy: faults on a real loopback UDP relay, seeded and counted."""
+"""mavdob.link.proxy: faults on a real loopback UDP relay, seeded and counted."""
 
 import socket
 import threading
@@ -7,7 +7,7 @@ import time
 import numpy as np
 import pytest
 
-from mavdob.proxy import FaultChannel, FaultProxy, FaultSpec, parse_faults
+from mavdob.link.proxy import FaultChannel, FaultProxy, FaultSpec, parse_faults
 
 
 def test_parse_faults_and_its_errors():

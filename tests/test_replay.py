@@ -13,11 +13,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mavdob import cli, link, replay
-from mavdob.capture import Capture, read_tlog
+from mavdob.captures import replay
+from mavdob.commands import cli
+from mavdob.link import codec
+from mavdob.captures.reader import Capture, read_tlog
 from mavdob.config import load_scenario
-from mavdob.core import ControllerCore
-from mavdob.tlog import TlogWriter
+from mavdob.control.core import ControllerCore
+from mavdob.captures.tlog import TlogWriter
 
 PUNIT = "Punit-154_BlackBox-Parser_mav.tlog"
 AHMAD = "ahmadkhanfar_TLOG_test.tlog"
@@ -53,9 +55,9 @@ def build_own_link_capture(path: Path, scenario_name: str = "paper", observer: s
     sim = Simulator(sc, np.random.default_rng(sc.seed))
     dt_us = int(round(1e6 / sc.control_rate_hz))
     core = ControllerCore.from_scenario(sc, observer, dt_us * 1e-6)
-    sim_mav = link.DIALECT.MAVLink(None, srcSystem=2, srcComponent=1)
-    ctl_mav = link.DIALECT.MAVLink(None, srcSystem=1, srcComponent=1)
-    parser = link.DIALECT.MAVLink(None)
+    sim_mav = codec.DIALECT.MAVLink(None, srcSystem=2, srcComponent=1)
+    ctl_mav = codec.DIALECT.MAVLink(None, srcSystem=1, srcComponent=1)
+    parser = codec.DIALECT.MAVLink(None)
 
     def wire(msg, mav, writer, t_usec):
         buf = msg.pack(mav)
@@ -68,22 +70,22 @@ def build_own_link_capture(path: Path, scenario_name: str = "paper", observer: s
         for k in range(n):
             t_us = k * dt_us
             m = sim.measure()
-            att = wire(link.encode_attitude(t_us, m), sim_mav, w, t_us)
-            pos = wire(link.encode_local_position_ned(t_us, m), sim_mav, w, t_us)
-            hs = wire(link.encode_hil_sensor(t_us, m, link.SensorExtras()), sim_mav, w, t_us)
-            meas = link.measurement_from(link.decode_hil_sensor(hs), link.state_from_attitude_position(att, pos))
+            att = wire(codec.encode_attitude(t_us, m), sim_mav, w, t_us)
+            pos = wire(codec.encode_local_position_ned(t_us, m), sim_mav, w, t_us)
+            hs = wire(codec.encode_hil_sensor(t_us, m, codec.SensorExtras()), sim_mav, w, t_us)
+            meas = codec.measurement_from(codec.decode_hil_sensor(hs), codec.state_from_attitude_position(att, pos))
             if rate_from_samples and k == 0:
                 omega = np.full(4, core.nominal.hover_omega_rad_s())
             else:
                 omega = core.update(meas).omega_rad_s
-            reply = wire(link.encode_actuator_controls(t_us, omega, core.nominal), ctl_mav, w, t_us + 40)
-            sim.step(link.decode_actuator_controls(reply, sc.vehicle).omega_rad_s)
+            reply = wire(codec.encode_actuator_controls(t_us, omega, core.nominal), ctl_mav, w, t_us + 40)
+            sim.step(codec.decode_actuator_controls(reply, sc.vehicle).omega_rad_s)
     return n
 
 
 @pytest.fixture(scope="module")
 def own_link_tlog(tmp_path_factory) -> tuple[Path, int]:
-    path = tmp_path_factory.mktemp("own") / "own-link.tlog"
+    path = tmp_path_factory.mktemp("own") / "own-codec.tlog"
     return path, build_own_link_capture(path)
 
 
@@ -161,7 +163,7 @@ def test_help_has_working_examples(capsys, shared_tlogs_dir):
     import argparse
     import shlex
 
-    from mavdob import cmd_replay
+    from mavdob.commands import replay as cmd_replay
 
     with pytest.raises(SystemExit) as exc:
         cli.main(["replay", "--help"])
@@ -431,14 +433,14 @@ def test_capture_of_the_two_real_processes_replays_identically(tmp_path, capsys)
     port = _free_udp_port()
     ctl_tlog = tmp_path / "ctl.tlog"
     ctl = subprocess.Popen(
-        [sys.executable, "-m", "mavdob.cli", "controller", "--connect", f"udpin:127.0.0.1:{port}", "--scenario", "paper",
+        [sys.executable, "-m", "mavdob", "controller", "--connect", f"udpin:127.0.0.1:{port}", "--scenario", "paper",
          "--observer", "proposed", "--rate", "1000", "--tlog", str(ctl_tlog), "--link-timeout", "1", "--max-runtime", "60"],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )
     try:
         time.sleep(0.3)
         sim = subprocess.run(
-            [sys.executable, "-m", "sim_bridge.cli", "--connect", f"udpout:127.0.0.1:{port}", "--scenario", "paper",
+            [sys.executable, "-m", "sim_bridge", "--connect", f"udpout:127.0.0.1:{port}", "--scenario", "paper",
              "--duration", "0.2", "--clock", "lockstep"],
             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, timeout=60, text=True,
         )

@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from mavdob.robustness import CASES, RMS_KEYS, failsafe_entries, parse_cases, position_rms, targets
+from mavdob.studies.robustness import CASES, RMS_KEYS, failsafe_entries, parse_cases, position_rms, targets
 
 
 def test_parse_cases():
@@ -39,7 +39,7 @@ def _entry(status, loss, pos):
 
 
 def test_targets():
-    from mavdob.robustness import add_ratios
+    from mavdob.studies.robustness import add_ratios
 
     cases = {"loss0": _entry("ok", 0.0, 0.001), "loss10": _entry("ok", 0.1, 0.0015),
              "loss30": _entry("diverged", 0.3, None), "burst": _entry("ok", None, 0.01)}
@@ -57,7 +57,7 @@ def test_targets():
 @pytest.mark.slow
 def test_two_short_cases_through_the_proxy(tmp_path):
     out = tmp_path / "rob.json"
-    cmd = [sys.executable, "-m", "mavdob.cli", "robustness", "--cases", "loss0,loss10", "--duration", "3",
+    cmd = [sys.executable, "-m", "mavdob", "robustness", "--cases", "loss0,loss10", "--duration", "3",
            "--out", str(tmp_path / "rob"), "--json", str(out), "--no-tlog"]
     proc = subprocess.run(cmd, timeout=120, capture_output=True, text=True)
     assert proc.returncode in (0, 1), proc.stderr  # 1: a target failed, which is a result

@@ -1,4 +1,4 @@
-"""MAVLink 2 signing on both processes (mavdob/signing.py, through pymavlink): the key file, and over
+"""MAVLink 2 signing on both processes (mavdob/link/signing.py, through pymavlink): the key file, and over
 real UDP: unsigned, wrongly signed and replayed messages are dropped and counted, correctly signed
 ones fly.  pymavlink does every signature; the test's frames come from pymavlink's packer."""
 
@@ -11,8 +11,8 @@ import os
 import numpy as np
 import pytest
 
-from mavdob import guard as G
-from mavdob import signing
+from mavdob.link import guard as G
+from mavdob.link import signing
 from test_guard import (ControllerHarness, Relay, SimHarness, free_udp_port, pack, packer, spawn, stop,
                         wait_bound)
 
@@ -68,7 +68,7 @@ def test_bad_key_file_exits_2_before_opening_a_socket(command, tmp_path, capsys)
     port = free_udp_port()
     argv = ["--connect", f"udpin:127.0.0.1:{port}", "--signing-key", str(tmp_path / "missing.key")]
     if command:
-        from mavdob.cli import main
+        from mavdob.commands.cli import main
 
         rc = main([*command, *argv])
     else:
@@ -170,9 +170,8 @@ def test_simulator_takes_rotor_commands_only_signed_with_its_key():
 
 
 def _answer(h, sample):
-    from mavdob import link
-
-    return link.encode_actuator_controls(sample.time_usec, h.hover, h.vehicle)
+    from mavdob.link import codec
+    return codec.encode_actuator_controls(sample.time_usec, h.hover, h.vehicle)
 
 
 # --------------------------------------------------------------------------------------------
@@ -184,7 +183,7 @@ def test_signed_flight_between_the_two_processes_survives_a_replay_attack(tmp_pa
     everything, and also re-injects a sensor datagram captured early in the flight to the
     controller, and an early answer to the simulator.  Both are refused as replays, and the flight
     completes."""
-    key_file = tmp_path / "link.key"
+    key_file = tmp_path / "codec.key"
     key_file.write_bytes(os.urandom(32))
     key_file.chmod(0o600)
     ctl_port = free_udp_port()
@@ -201,13 +200,13 @@ def test_signed_flight_between_the_two_processes_survives_a_replay_attack(tmp_pa
 
     relay = Relay(ctl_port, hook)
     files = {k: tmp_path / k for k in ("ctl.json", "sim.json", "ctl.log", "sim.log", "sim.npz")}
-    ctl = spawn(["-m", "mavdob.cli", "controller", "--connect", f"udpin:127.0.0.1:{ctl_port}", "--scenario", "realistic",
+    ctl = spawn(["-m", "mavdob", "controller", "--connect", f"udpin:127.0.0.1:{ctl_port}", "--scenario", "realistic",
                  "--rate", "1000", "--signing-key", str(key_file), "--json", str(files["ctl.json"]), "--max-runtime", "90"],
                 files["ctl.log"])
     sim = None
     try:
         wait_bound(ctl_port, ctl, files["ctl.log"])
-        sim = spawn(["-m", "sim_bridge.cli", "--connect", f"udpout:127.0.0.1:{relay.port}", "--scenario", "realistic",
+        sim = spawn(["-m", "sim_bridge", "--connect", f"udpout:127.0.0.1:{relay.port}", "--scenario", "realistic",
                      "--duration", "1.0", "--signing-key", str(key_file), "--json", str(files["sim.json"]),
                      "--record", str(files["sim.npz"]), "--reply-timeout", "10"], files["sim.log"])
         sim_rc = sim.wait(timeout=90)

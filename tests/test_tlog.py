@@ -12,8 +12,8 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common
 
-from mavdob.capture import read_tlog
-from mavdob.tlog import TlogWriter, record_connection
+from mavdob.captures.reader import read_tlog
+from mavdob.captures.tlog import TlogWriter, record_connection
 
 T0_USEC = 1_700_000_000_000_000
 FLOAT32_REL = 2.0**-23

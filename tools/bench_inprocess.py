@@ -9,7 +9,7 @@ Not a test: a script that prints a table (and optionally writes JSON).
 
 What it measures, on one core (the process pins itself to one CPU when the OS allows it):
 
-1. whole run: ``mavdob.experiment.run_inprocess`` per observer, wall time and the ratio of
+1. whole run: ``mavdob.studies.experiment.run_inprocess`` per observer, wall time and the ratio of
    simulated time to wall time ("x real time");
 2. per control step: the same loop instrumented with ``time.perf_counter`` around
    ``Simulator.step`` (plant: RK4 over one control period), ``Simulator.measure`` (sensors) and
@@ -46,8 +46,8 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 from mavdob.config import OBSERVER_NAMES, load_scenario  # noqa: E402
-from mavdob.core import ControllerCore  # noqa: E402
-from mavdob.experiment import DIVERGED_ANGLE_RAD, DIVERGED_POSITION_M, run_inprocess  # noqa: E402
+from mavdob.control.core import ControllerCore  # noqa: E402
+from mavdob.studies.experiment import DIVERGED_ANGLE_RAD, DIVERGED_POSITION_M, run_inprocess  # noqa: E402
 from sim_bridge.simulator import Simulator  # noqa: E402
 
 TARGET_REAL_TIME = 50.0  # x real time at the scenario's rate

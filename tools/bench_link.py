@@ -14,18 +14,18 @@ per target, and optionally writes JSON.  Pick one part or both.
 
 1. ``--lockstep``: steps per second of the lockstep loop at --rate (default 1000 Hz).
    Per repeat, interleaved so that a change of machine load hits every row alike:
-   * in-process: ``mavdob.experiment.run_inprocess`` (no link), steps / wall time;
-   * two-process: ``python -m mavdob.cli controller --connect udpin:127.0.0.1:P --rate R --json ..``
+   * in-process: ``mavdob.studies.experiment.run_inprocess`` (no link), steps / wall time;
+   * two-process: ``python -m mavdob.commands.cli controller --connect udpin:127.0.0.1:P --rate R --json ..``
      and ``python -m sim_bridge.cli --connect udpout:127.0.0.1:P --clock lockstep --duration D
      --json ..``; steps/s is the sim's own ``steps_per_s`` (steps after the first answer over
      ``flight_time_s``);
    * floor: this process (side A, the simulator's role) and a peer process (side B, the
      controller's) over loopback UDP through pymavlink ``mavutil`` connections, no simulator and
      no controller.  Per step A builds ATTITUDE + LOCAL_POSITION_NED + HIL_SENSOR with
-     ``link.encode_*`` from a fixed Measurement (MAVLink 2, common dialect), sends them
+     ``codec.encode_*`` from a fixed Measurement (MAVLink 2, common dialect), sends them
      (``conn.mav.send``: pack + sendto, one datagram each, as the simulator does); B reads them
      with ``recv_msg`` (pymavlink decode), builds and sends one HIL_ACTUATOR_CONTROLS echoing
-     time_usec (``link.encode_actuator_controls``); A reads it with ``recv_msg``.  The variant
+     time_usec (``codec.encode_actuator_controls``); A reads it with ``recv_msg``.  The variant
      "pymavlink only" builds the same messages with the pymavlink constructors from field values
      computed once (no numpy, no frame conversion per step);
    * codec: pymavlink build / pack / decode (``MAVLink.parse_char``) per message type, timeit,
@@ -95,7 +95,7 @@ if str(REPO) not in sys.path:
 import numpy as np  # noqa: E402
 from pymavlink.dialects.v20 import common as D  # noqa: E402
 
-from mavdob import link  # noqa: E402
+from mavdob.link import codec  # noqa: E402
 
 HOST = "127.0.0.1"
 TARGET_X_REAL_TIME = 4.0
@@ -347,28 +347,28 @@ def fixed_sample(scenario_name: str):
     sc = scenario_for(scenario_name, 1000.0)
     sim = Simulator(sc, np.random.default_rng(sc.seed))
     m = sim.measure()
-    alt = link.DEFAULT_HOME.alt_m + float(sim.state[2])
+    alt = codec.DEFAULT_HOME.alt_m + float(sim.state[2])
     p_hpa = 1013.25 * (1.0 - 2.25577e-5 * alt) ** 5.25588  # ISA troposphere, as the bridge's
-    extras = link.SensorExtras(
+    extras = codec.SensorExtras(
         mag_frd_gauss=np.array([0.21, 0.016, 0.43]), abs_pressure_hpa=p_hpa, diff_pressure_hpa=0.0,
-        pressure_alt_m=alt, temperature_c=15.0 - 6.5e-3 * alt, fields_updated=link.HIL_SENSOR_ALL,
+        pressure_alt_m=alt, temperature_c=15.0 - 6.5e-3 * alt, fields_updated=codec.HIL_SENSOR_ALL,
     )
     return m, extras, sc.vehicle, np.asarray(sim.omega_cmd, dtype=float).copy()
 
 
 class StepMessages:
     """Builders of one step's messages: ``sensor(t)`` -> [ATTITUDE, LOCAL_POSITION_NED, HIL_SENSOR],
-    ``answer(t)`` -> HIL_ACTUATOR_CONTROLS.  variant 'link': link.encode_* per step, from the fixed
-    Measurement; 'pymavlink': the pymavlink constructors from field values computed once by link.encode_*."""
+    ``answer(t)`` -> HIL_ACTUATOR_CONTROLS.  variant 'link': codec.encode_* per step, from the fixed
+    Measurement; 'pymavlink': the pymavlink constructors from field values computed once by codec.encode_*."""
 
     def __init__(self, scenario_name: str, variant: str = "link"):
         self.variant = variant
         m, extras, vehicle, omega = fixed_sample(scenario_name)
         self.m, self.extras, self.vehicle, self.omega = m, extras, vehicle, omega
-        att = link.encode_attitude(1, m)
-        lpn = link.encode_local_position_ned(1, m)
-        hs = link.encode_hil_sensor(1, m, extras)
-        act = link.encode_actuator_controls(1, omega, vehicle)
+        att = codec.encode_attitude(1, m)
+        lpn = codec.encode_local_position_ned(1, m)
+        hs = codec.encode_hil_sensor(1, m, extras)
+        act = codec.encode_actuator_controls(1, omega, vehicle)
         self._att = [getattr(att, f) for f in att.fieldnames][1:]
         self._lpn = [getattr(lpn, f) for f in lpn.fieldnames][1:]
         self._hs = [getattr(hs, f) for f in hs.fieldnames][1:]
@@ -377,14 +377,14 @@ class StepMessages:
     def sensor(self, t: int) -> list:
         if self.variant == "link":
             m = self.m
-            return [link.encode_attitude(t, m), link.encode_local_position_ned(t, m), link.encode_hil_sensor(t, m, self.extras)]
+            return [codec.encode_attitude(t, m), codec.encode_local_position_ned(t, m), codec.encode_hil_sensor(t, m, self.extras)]
         ms = (t // 1000) & 0xFFFFFFFF
         return [D.MAVLink_attitude_message(ms, *self._att), D.MAVLink_local_position_ned_message(ms, *self._lpn),
                 D.MAVLink_hil_sensor_message(t, *self._hs)]
 
     def answer(self, t: int):
         if self.variant == "link":
-            return link.encode_actuator_controls(t, self.omega, self.vehicle)
+            return codec.encode_actuator_controls(t, self.omega, self.vehicle)
         return D.MAVLink_hil_actuator_controls_message(t, *self._act)
 
     def wire_sizes(self) -> tuple[list[int], int]:
@@ -395,7 +395,7 @@ class StepMessages:
 def mavutil_connection(connect: str, ids: tuple[int, int]):
     from pymavlink import mavutil
 
-    conn = mavutil.mavlink_connection(connect, source_system=ids[0], source_component=ids[1], dialect=link.DIALECT_NAME)
+    conn = mavutil.mavlink_connection(connect, source_system=ids[0], source_component=ids[1], dialect=codec.DIALECT_NAME)
     if conn.mav.__class__.__module__ != D.__name__:
         raise RuntimeError(f"pymavlink gave {conn.mav.__class__.__module__}, expected {D.__name__}")
     return conn
@@ -521,7 +521,7 @@ def start_peer(side: str, *args: str) -> subprocess.Popen:
 
 
 def bench_inprocess(scenario_name: str, rate: float, duration: float, observer: str) -> dict:
-    from mavdob.experiment import run_inprocess
+    from mavdob.studies.experiment import run_inprocess
 
     sc = scenario_for(scenario_name, rate, duration)
     gc.collect()
@@ -546,7 +546,7 @@ def run_two_process(scenario_name: str, rate: float, duration: float, observer: 
     ctl_json, sim_json = workdir / f"{tag}-ctl.json", workdir / f"{tag}-sim.json"
     for p in (ctl_json, sim_json):
         p.unlink(missing_ok=True)
-    ctl_cmd = [*wrap("controller"), *(["mavdob.cli"] if profile else ["-m", "mavdob.cli"]), "controller", "--connect", f"udpin:{HOST}:{pc}", "--scenario", scenario_name,
+    ctl_cmd = [*wrap("controller"), *(["mavdob.commands.cli"] if profile else ["-m", "mavdob"]), "controller", "--connect", f"udpin:{HOST}:{pc}", "--scenario", scenario_name,
                "--observer", observer, "--rate", f"{rate:g}", "--json", str(ctl_json)]
     out = {"controller_cmd": ctl_cmd}
     ctl_log = open(workdir / f"{tag}-ctl.log", "w")
@@ -561,7 +561,7 @@ def run_two_process(scenario_name: str, rate: float, duration: float, observer: 
         if relay is not None:
             relay_obj = relay(pc)
             port = relay_obj.port
-        sim_cmd = [*wrap("sim"), *(["sim_bridge.cli"] if profile else ["-m", "sim_bridge.cli"]), "--connect", f"udpout:{HOST}:{port}", "--scenario", scenario_name,
+        sim_cmd = [*wrap("sim"), *(["sim_bridge.cli"] if profile else ["-m", "sim_bridge"]), "--connect", f"udpout:{HOST}:{port}", "--scenario", scenario_name,
                    "--clock", clock, "--rate", f"{rate:g}", "--duration", f"{duration:g}", "--json", str(sim_json)]
         out["sim_cmd"] = sim_cmd
         c0 = _children_cpu_s()
@@ -725,7 +725,7 @@ def bench_raw_udp(out_sizes: list[int], back_size: int, rounds: int) -> dict:
 
 
 def bench_codec(scenario_name: str, number: int = 2000, repeat: int = 5) -> dict:
-    """Per message type, microseconds per call (best of ``repeat``): build with link.encode_* (ours),
+    """Per message type, microseconds per call (best of ``repeat``): build with codec.encode_* (ours),
     build with the pymavlink constructor (fields given), pack (MAVLink 2 framing + CRC), decode
     (a MAVLink parser's parse_char on one packed message)."""
     link_msgs = StepMessages(scenario_name, "link")
@@ -754,11 +754,11 @@ def bench_codec(scenario_name: str, number: int = 2000, repeat: int = 5) -> dict
     # the builders, per message
     m, ex = link_msgs.m, link_msgs.extras
     own = {
-        "ATTITUDE": (lambda: link.encode_attitude(t, m), lambda: D.MAVLink_attitude_message(t // 1000, *pm_msgs._att)),
-        "LOCAL_POSITION_NED": (lambda: link.encode_local_position_ned(t, m),
+        "ATTITUDE": (lambda: codec.encode_attitude(t, m), lambda: D.MAVLink_attitude_message(t // 1000, *pm_msgs._att)),
+        "LOCAL_POSITION_NED": (lambda: codec.encode_local_position_ned(t, m),
                                lambda: D.MAVLink_local_position_ned_message(t // 1000, *pm_msgs._lpn)),
-        "HIL_SENSOR": (lambda: link.encode_hil_sensor(t, m, ex), lambda: D.MAVLink_hil_sensor_message(t, *pm_msgs._hs)),
-        "HIL_ACTUATOR_CONTROLS": (lambda: link.encode_actuator_controls(t, link_msgs.omega, link_msgs.vehicle),
+        "HIL_SENSOR": (lambda: codec.encode_hil_sensor(t, m, ex), lambda: D.MAVLink_hil_sensor_message(t, *pm_msgs._hs)),
+        "HIL_ACTUATOR_CONTROLS": (lambda: codec.encode_actuator_controls(t, link_msgs.omega, link_msgs.vehicle),
                                   lambda: D.MAVLink_hil_actuator_controls_message(t, *pm_msgs._act)),
     }
     for name, (fl, fp) in own.items():
@@ -777,7 +777,7 @@ def bench_codec(scenario_name: str, number: int = 2000, repeat: int = 5) -> dict
 def part_lockstep(a, workdir: Path) -> dict:
     log("codec timeit")
     codec = bench_codec(a.scenario)
-    from mavdob.experiment import run_inprocess
+    from mavdob.studies.experiment import run_inprocess
 
     run_inprocess(scenario_for(a.scenario, a.rates[0], 0.05), a.observer)  # warm imports
     out = {"modes": {}}
@@ -808,7 +808,7 @@ def lockstep_mode(a, workdir: Path, mode: str, codec: dict) -> dict:
         log(f"[{mode}] repeat {i + 1}/{a.repeats}: two-process lockstep")
         run["two_process"] = run_two_process(a.scenario, rate, a.lockstep_duration, a.observer, "lockstep", workdir,
                                              f"lockstep-{mode}-{i + 1}")
-        log(f"[{mode}] repeat {i + 1}/{a.repeats}: floor (link.encode_* + pymavlink + UDP)")
+        log(f"[{mode}] repeat {i + 1}/{a.repeats}: floor (codec.encode_* + pymavlink + UDP)")
         run["floor"] = bench_floor(a.scenario, rate, steps, "link")
         log(f"[{mode}] repeat {i + 1}/{a.repeats}: floor (pymavlink only + UDP)")
         run["floor_pymavlink"] = bench_floor(a.scenario, rate, steps, "pymavlink")
@@ -1139,7 +1139,7 @@ def report_lockstep_mode(res: dict, codec: bool = True) -> list[str]:
     rows = [
         ["in-process (experiment.run_inprocess)", *cell(s["inprocess"])],
         ["two-process lockstep (controller + mavdob-sim, UDP)", *cell(s["two_process"])],
-        ["floor: link.encode_* + pymavlink + UDP, 3 out / 1 back", *cell(s["floor"])],
+        ["floor: codec.encode_* + pymavlink + UDP, 3 out / 1 back", *cell(s["floor"])],
         ["floor: pymavlink only + UDP (fields precomputed)", *cell(s["floor_pymavlink"])],
         [f"bare UDP, {len(res['wire']['out_bytes'])} datagrams out / 1 back (raw sockets)", *cell(s["udp_3x1"])],
         ["bare UDP, 1 datagram out / 1 back (raw sockets)", *cell(s["udp_1x1"])],
@@ -1184,7 +1184,7 @@ def report_lockstep_mode(res: dict, codec: bool = True) -> list[str]:
     if codec:
         out += ["", f"   codec, in-process, us per call (timeit, best of {c['repeat']} x {c['number']}): 'pymavlink' = "
                 "build (pymavlink constructor) + pack (MAVLink 2 frame + CRC) + decode (MAVLink.parse_char); "
-                "'with link' = the same with mavdob.link.encode_* as the builder; post_message = mavutil's "
+                "'with link' = the same with mavdob.link.codec.encode_* as the builder; post_message = mavutil's "
                 "bookkeeping after each recv_msg decode"]
         out.append(table(rows, ["message", "bytes", "link build", "pm build", "pack", "decode", "pymavlink",
                                 "with link", "post_message"]))
@@ -1205,10 +1205,10 @@ def report_lockstep_mode(res: dict, codec: bool = True) -> list[str]:
                 f"     bare UDP round trip, 3 out / 1 back, raw sockets       {us_u3:7.1f}",
                 f"     pymavlink codec of the 4 messages (timeit)             {p['pymavlink_us']:7.1f}   "
                 f"(+ {p['post_message_us']:.1f} mavutil post_message; + {p['build_link_us'] - p['build_pymavlink_us']:.1f}"
-                " with link.encode_* as builders)",
+                " with codec.encode_* as builders)",
                 f"     floor, pymavlink only                                  {us_fp:7.1f}   (UDP + codec + mavutil send/recv_msg,"
                 " select, wake-ups)",
-                f"     floor, link.encode_*                                   {us_fl:7.1f}",
+                f"     floor, codec.encode_*                                   {us_fl:7.1f}",
                 f"     in-process step (plant + sensors + core + recording)   {us_ip:7.1f}",
                 f"     floor + in-process                                     {us_fl + us_ip:7.1f}",
                 f"     two-process lockstep                                   {us_tp:7.1f}   = floor + in-process "

@@ -1,0 +1,5 @@
+"""``python -m mavdob``: the same as the ``mavdob`` console command."""
+
+from mavdob.commands.cli import main
+
+raise SystemExit(main())

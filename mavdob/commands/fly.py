@@ -1,0 +1,82 @@
+"""``mavdob fly``: the main job.  Simulator and controller as two OS processes on loopback UDP.
+
+The flights themselves are in :mod:`mavdob.studies.fly`; this module parses the arguments, prints
+the Table II comparison and writes tlogs, records and figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from mavdob.commands.common import parse_observers, scenario_from_args
+from mavdob.config import OBSERVER_NAMES
+
+HELP = "fly a scenario with simulator and controller as two processes over MAVLink and print Table II"
+EXAMPLE = """examples:
+  mavdob fly                                        # paper scenario, all observers, output in out/fly
+  mavdob fly --scenario realistic --observers proposed --json out/fly.json
+  mavdob fly --duration 5 --compare-inprocess       # also run in-process and print the difference
+"""
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", default="paper", help="built-in name or a TOML file (default: paper)")
+    p.add_argument("--observers", type=parse_observers, default=list(OBSERVER_NAMES),
+                   help=f"comma-separated subset of {','.join(OBSERVER_NAMES)} (default: all)")
+    p.add_argument("--duration", type=float, help="override the scenario's duration (s)")
+    p.add_argument("--out", type=Path, default=Path("out/fly"), help="folder for tlogs, records, figures (default: out/fly)")
+    p.add_argument("--json", type=Path, help="write the table as JSON here (same form as 'mavdob table2 --json')")
+    p.add_argument("--no-plots", action="store_true", help="do not write figures")
+    p.add_argument("--compare-inprocess", action="store_true",
+                   help="also run the in-process Table II and print the largest difference")
+
+
+def run(args) -> int:
+    from mavdob.commands.table2 import write_plots
+    from mavdob.studies.experiment import format_table2, summarize, table2
+    from mavdob.studies.fly import fly_one, run_from_records
+
+    scenario = scenario_from_args(args.scenario, args.duration, "mavdob fly")
+    if scenario is None:
+        return 2
+    args.out.mkdir(parents=True, exist_ok=True)
+    results = {}
+    for observer in args.observers:
+        print(f"flying '{scenario.name}' with observer '{observer}' ...", file=sys.stderr)
+        paths = fly_one(args.scenario, scenario, observer, args.out, scenario.duration_s)
+        sim_summary = json.loads(paths["sim.json"].read_text())
+        diverged_at = None
+        if sim_summary.get("status") == "diverged":
+            diverged_at = sim_summary["steps"] * sim_summary["dt_us"] / 1e6
+        results[observer] = run_from_records(scenario, observer, paths["sim.npz"], paths["ctl.npz"], diverged_at)
+    summaries = {obs: summarize(r, scenario.settle_time_s) for obs, r in results.items()}
+    table = {"scenario": scenario.name, "settle_time_s": scenario.settle_time_s, "observers": summaries}
+    print(format_table2(table))
+    print(f"tlogs and records in {args.out}/")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(table, indent=2))
+    if args.compare_inprocess:
+        inproc, _ = table2(scenario, args.observers)
+        print(compare_tables(table, inproc))
+    if not args.no_plots:
+        write_plots(scenario, results, args.out / "figures")
+    return 0
+
+
+def compare_tables(two_process: dict, in_process: dict) -> str:
+    """Largest relative difference between two Table II dicts, per observer."""
+    lines = ["two-process vs in-process (largest relative difference over the Table II entries):"]
+    for obs, a in two_process["observers"].items():
+        b = in_process["observers"].get(obs, {})
+        diffs = [
+            abs(a[k] - b[k]) / max(abs(b[k]), 1e-12)
+            for k in a
+            if isinstance(a.get(k), float) and isinstance(b.get(k), float) and k != "saturated_fraction"
+        ]
+        status = f"{a['status']} / {b.get('status')}"
+        lines.append(f"  {obs}: {max(diffs) if diffs else float('nan'):.3g}  ({status})")
+    return "\n".join(lines)

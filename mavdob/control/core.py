@@ -1,0 +1,157 @@
+"""The controller core: one Measurement in, one RotorCommand out.  Pure computation, no I/O.
+
+It is the same object in the in-process studies (``experiment.py``) and behind the MAVLink link
+(the controller process), so both fly the same code.  Its state is explicit: the observers'
+filter states, the command filter, and the commands applied during the last period.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mavdob._jit import assign, jit, matvec, preload
+from mavdob.config import ObserverSpec, Scenario
+from mavdob.control.laws import AttitudeController, PositionController, attitude_law, command_filter_step, position_law
+from mavdob.control.filters import filter_step
+from mavdob.frames import rotation_zyx
+from mavdob.control.mixer import Mixer, mix
+from mavdob.control.observers import AccelerationDOB, VelocityDOB, filter_arrays
+from mavdob.params import ControllerParams, VehicleParams
+from mavdob.signals import Measurement, RotorCommand, interpolate
+
+
+@dataclass
+class CoreTelemetry:
+    """What the core computed at its last update, for logs and figures (paper frames)."""
+
+    f_hat_m_s2: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    tau_hat_rad_s2: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    euler_d_rad: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    u_demand: np.ndarray = field(default_factory=lambda: np.zeros(4))
+    saturated: bool = False
+
+
+class ControllerCore:
+    """Observers + hierarchical controller + mixer for one vehicle and one observer kind."""
+
+    def __init__(
+        self,
+        nominal: VehicleParams,
+        controller: ControllerParams,
+        observers: ObserverSpec,
+        observer: str,
+        dt_s: float,
+        setpoint_m=(0.0, 0.0, 1.0),
+    ):
+        self.nominal = nominal
+        self.observer = observer
+        self.dt_s = dt_s
+        self.setpoint_m = np.array(setpoint_m, dtype=float)
+        self.g = nominal.gravity_m_s2
+        self.inertia = np.array(nominal.inertia_kg_m2)
+        self.abdob = AccelerationDOB(observer, observers, dt_s)
+        self.vbdob = VelocityDOB(observer, observers, dt_s)
+        self.position = PositionController(controller, nominal.mass_kg, self.g)
+        self.attitude = AttitudeController(controller, nominal.inertia_kg_m2, dt_s)
+        self.mixer = Mixer(nominal)
+        # The commands applied during the last period; update() rewrites them in place.
+        self.mu_applied = np.zeros(3)
+        self.ang_acc_applied = np.zeros(3)
+        self.telemetry = CoreTelemetry()
+        # What core_step needs besides the measurement: constants, and state arrays that it
+        # advances in place (so these references stay valid).
+        cf = self.attitude.command_filter
+        self._kernel_args = (
+            self.g, self.inertia, self.setpoint_m, self.position.constants, self.attitude.constants,
+            *filter_arrays(self.abdob, 3), *filter_arrays(self.vbdob, 6), cf.coeffs, cf.state,
+            self.mixer.A, self.mixer.A_inv, self.mixer.w2_min, self.mixer.w2_max,
+            self.mu_applied, self.ang_acc_applied,
+        )
+        # Loaded now, not at the first sample (see _jit.preload); on copies, so the state stays.
+        scratch = [a.copy(order="K") if isinstance(a, np.ndarray) else a for a in self._kernel_args]
+        hover = (np.array([0.0, 0.0, self.g]), np.zeros(3), np.zeros(3), self.setpoint_m.copy(), np.zeros(3))
+        preload(core_step, *hover, *scratch, True, *(np.empty(n) for n in (3, 3, 3, 4, 4, 4)))
+
+    def ride_through(self, previous: Measurement, m: Measurement, lost: int) -> None:
+        """Run the core through ``lost`` samples that never arrived between ``previous`` and ``m``.
+
+        The filters are discretised for one period: a sample that comes n periods after the last
+        would be read as one period's change.  So each lost sample is rebuilt by linear
+        interpolation and flown as if it had arrived, its command discarded.  Call it before
+        ``update(m)``.
+
+        The discarded commands are taken as applied, although the vehicle held the last one
+        answered.  Feeding the observers the command really held makes them charge the whole gap
+        to the disturbance, and the next answer over-corrects: on the paper scenario at 500 Hz with
+        10 % random loss that diverged, while this rule keeps the position RMS within 1.6x the
+        loss-free figure (tests/test_core.py).
+        """
+        for j in range(1, lost + 1):
+            self.update(interpolate(previous, m, j / (lost + 1)))
+
+    @classmethod
+    def from_scenario(cls, scenario: Scenario, observer: str, dt_s: float | None = None) -> "ControllerCore":
+        """The core a scenario describes; ``dt_s`` overrides the scenario's control period (the link's rate)."""
+        return cls(
+            scenario.nominal_vehicle(),
+            scenario.controller,
+            scenario.observers,
+            observer,
+            scenario.dt_s if dt_s is None else dt_s,
+            scenario.reference.setpoint_m,
+        )
+
+    def update(self, m: Measurement) -> RotorCommand:
+        """One control period: observers, position loop, attitude loop, mixer (``core_step``)."""
+        cf = self.attitude.command_filter
+        f_hat, tau_hat, euler_d = np.empty(3), np.empty(3), np.empty(3)
+        u_demand, omega, u_achieved = np.empty(4), np.empty(4), np.empty(4)
+        f64 = np.asarray  # no copy for the float64 arrays that the sensors and the link produce
+        saturated = core_step(
+            f64(m.specific_force_body_m_s2, dtype=float), f64(m.omega_body_rad_s, dtype=float),
+            f64(m.euler_rad, dtype=float), f64(m.pos_world_m, dtype=float), f64(m.vel_world_m_s, dtype=float),
+            *self._kernel_args, not cf.initialised, f_hat, tau_hat, euler_d, u_demand, omega, u_achieved,
+        )
+        cf.initialised = True
+        self.abdob.estimate_m_s2, self.vbdob.estimate_rad_s2 = f_hat, tau_hat
+        t = self.telemetry
+        t.f_hat_m_s2, t.tau_hat_rad_s2, t.euler_d_rad = f_hat, tau_hat, euler_d
+        t.u_demand, t.saturated = u_demand, saturated
+        return RotorCommand(omega_rad_s=omega, u_achieved=u_achieved, saturated=saturated)
+
+
+@jit
+def core_step(
+    f_body, omega_body, euler, pos, vel,  # the measurement
+    g, inertia, setpoint, position_c, attitude_c, abdob_M, abdob_x, vbdob_M, vbdob_x, cf_coeffs, cf_state,
+    mix_A, mix_A_inv, w2_min, w2_max, mu_applied, ang_acc_applied, cf_initialise,  # the core (see __init__)
+    f_hat, tau_hat, euler_d, u_demand, omega_cmd, u_achieved,  # written
+) -> bool:
+    """ControllerCore.update in compiled code: the same observers, laws and mixer that the classes
+    call, in one call from Python.  Advances the filters' states and the applied commands in place;
+    returns True when the mixer cut the demand."""
+    # Measured world acceleration from the specific force: a = R f + (0, 0, -g).
+    accel_world = matvec(rotation_zyx(euler[0], euler[1], euler[2]), f_body)
+    accel_world[2] -= g
+    filter_step(abdob_M, abdob_x, accel_world - mu_applied, f_hat)  # AbDOB, eq. (26)
+    filter_step(vbdob_M, vbdob_x, np.concatenate((omega_body, ang_acc_applied)), tau_hat)  # VbDOB, eq. (33)
+
+    zero, mu = np.zeros(3), np.empty(3)
+    u1, phi_d, theta_d = position_law(pos, vel, setpoint, zero, zero, f_hat, position_c, mu)
+    desired = np.empty((3, 2))
+    command_filter_step(np.array([phi_d, theta_d]), cf_coeffs, cf_state, cf_initialise, desired)
+    u_demand[0] = u1
+    attitude_law(euler, omega_body, desired, tau_hat, attitude_c, euler_d, u_demand[1:])
+    saturated = mix(u_demand, mix_A, mix_A_inv, w2_min, w2_max, omega_cmd, u_achieved)
+
+    # What was really applied, for the observers' next sample: the thrust the mixer granted
+    # scales mu's thrust vector; the torques it granted divided by the nominal inertia.
+    thrust_ratio = u_achieved[0] / u1
+    assign(mu_applied, mu)
+    mu_applied[2] += g
+    mu_applied *= thrust_ratio
+    mu_applied[2] -= g
+    assign(ang_acc_applied, u_achieved[1:] / inertia)
+    return saturated

@@ -1,0 +1,225 @@
+"""Q filters of the disturbance observers, built as continuous systems and discretised by scipy.signal.
+
+Every Q is assembled from first-order low-pass sections g/(s+g), as the paper builds it, and kept
+in state-space form (a polynomial transfer function of order 12 with corner frequencies near
+1000 rad/s is numerically ill-conditioned).
+
+conventional DOB:  Q(s) = g / (s + g)
+proposed DOB, eq. (18)-(19):
+    Q(s)  = g/(s+g) + s/(s+g) * Q1(s)
+    Q1(s) = g0/(s+g0) + sum_k [ gh_k/(s+gh_k) - gl_k/(s+gl_k) ]
+
+ERRATA.md: with consecutive edges (gh_k = gl_{k+1}) the bank telescopes to one wide band.  Here
+every band has its own pair of edges, centred geometrically on one disturbance harmonic w_k:
+gl_k = w_k / rho_k, gh_k = w_k * rho_k.  A lone band peaks with zero phase at w_k; the widths
+rho_k are chosen by least squares so that |1 - Q(j w_k)| is as small as possible over all
+harmonics together (``design_bank``), which the paper leaves open.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import signal
+from scipy.linalg import block_diag
+from scipy.optimize import least_squares
+
+from mavdob._jit import assign, jit, matvec
+
+BAND_RATIO_MIN = 1.02  # narrower bands than this have almost no gain: (rho^2-1)/(rho^2+1) < 0.02
+BAND_RATIO_MAX = 4.0
+
+
+@dataclass(frozen=True)
+class StateSpace:
+    """A continuous linear system dx/dt = A x + B u, y = C x + D u."""
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+
+    @property
+    def order(self) -> int:
+        return self.A.shape[0]
+
+    def freqresp(self, w_rad_s) -> np.ndarray:
+        """Frequency response of a SISO system at w (rad/s)."""
+        w = np.atleast_1d(np.asarray(w_rad_s, dtype=float))
+        n = self.order
+        out = np.empty(w.shape, dtype=complex)
+        for i, wi in enumerate(w):
+            out[i] = (self.C @ np.linalg.solve(1j * wi * np.eye(n) - self.A, self.B) + self.D)[0, 0]
+        return out
+
+    def derivative(self) -> "StateSpace":
+        """s * G(s) for a strictly proper G: y' = C (A x + B u), so (A, B, C A, C B)."""
+        if np.any(self.D != 0):
+            raise ValueError("s*G(s) is improper unless G is strictly proper")
+        return StateSpace(self.A, self.B, self.C @ self.A, self.C @ self.B)
+
+
+def lowpass(g_rad_s: float) -> StateSpace:
+    """First-order low-pass g/(s+g)."""
+    if not g_rad_s > 0:
+        raise ValueError(f"cut-off must be > 0 rad/s, got {g_rad_s}")
+    return StateSpace(np.array([[-g_rad_s]]), np.array([[g_rad_s]]), np.array([[1.0]]), np.zeros((1, 1)))
+
+
+def parallel(*systems: StateSpace, signs=None) -> StateSpace:
+    """Sum of SISO systems (each times its sign) driven by the same input."""
+    signs = np.ones(len(systems)) if signs is None else np.asarray(signs, dtype=float)
+    A = block_diag(*[s.A for s in systems])
+    B = np.vstack([s.B for s in systems])
+    C = np.hstack([k * s.C for k, s in zip(signs, systems)])
+    D = sum(k * s.D for k, s in zip(signs, systems))
+    return StateSpace(A, B, C, D)
+
+
+def series(first: StateSpace, second: StateSpace) -> StateSpace:
+    """second(first(u)) for SISO systems."""
+    n1, n2 = first.order, second.order
+    A = np.block([[first.A, np.zeros((n1, n2))], [second.B @ first.C, second.A]])
+    B = np.vstack([first.B, second.B @ first.D])
+    C = np.hstack([second.D @ first.C, second.C])
+    D = second.D @ first.D
+    return StateSpace(A, B, C, D)
+
+
+def highpass(g_rad_s: float) -> StateSpace:
+    """First-order high-pass s/(s+g) = 1 - g/(s+g)."""
+    lp = lowpass(g_rad_s)
+    return StateSpace(lp.A, lp.B, -lp.C, np.ones((1, 1)))
+
+
+def conventional_q(g_rad_s: float) -> StateSpace:
+    """Conventional DOB: Q(s) = g/(s+g)."""
+    return lowpass(g_rad_s)
+
+
+def band_edges(harmonics_rad_s, ratios) -> list[tuple[float, float]]:
+    """(gl_k, gh_k) = (w_k / rho_k, w_k * rho_k) for each harmonic."""
+    return [(w / r, w * r) for w, r in zip(harmonics_rad_s, ratios)]
+
+
+def q1_bank(g0_rad_s: float, bands) -> StateSpace:
+    """Eq. (19): Q1 = g0/(s+g0) + sum_k [gh_k/(s+gh_k) - gl_k/(s+gl_k)]."""
+    parts = [lowpass(g0_rad_s)]
+    signs = [1.0]
+    for gl, gh in bands:
+        if not 0 < gl < gh:
+            raise ValueError(f"band edges must satisfy 0 < low < high, got ({gl}, {gh})")
+        parts += [lowpass(gh), lowpass(gl)]
+        signs += [1.0, -1.0]
+    return parallel(*parts, signs=signs)
+
+
+def proposed_q(g_rad_s: float, g0_rad_s: float, bands) -> StateSpace:
+    """Eq. (18): Q = g/(s+g) + s/(s+g) * Q1(s), with Q1 of eq. (19)."""
+    return parallel(lowpass(g_rad_s), series(q1_bank(g0_rad_s, bands), highpass(g_rad_s)))
+
+
+def proposed_q_response(w_rad_s, g_rad_s: float, g0_rad_s: float, bands) -> np.ndarray:
+    """Q(jw) of eq. (18)-(19) in closed form (used by the design and by the tests)."""
+    s = 1j * np.asarray(w_rad_s, dtype=float)
+    q1 = g0_rad_s / (s + g0_rad_s)
+    for gl, gh in bands:
+        q1 = q1 + gh / (s + gh) - gl / (s + gl)
+    return g_rad_s / (s + g_rad_s) + s / (s + g_rad_s) * q1
+
+
+def design_bank(harmonics_hz, g_rad_s: float, g0_rad_s: float) -> list[tuple[float, float]]:
+    """Band edges for eq. (19): one band centred on each harmonic, widths by least squares.
+
+    Minimises sum_k |1 - Q(j w_k)|^2 over rho_k in [BAND_RATIO_MIN, BAND_RATIO_MAX], starting
+    from rho = 1.3.  Deterministic (no random start).  Returns [] for no harmonics.
+    """
+    return list(_design_bank(tuple(sorted(float(h) for h in harmonics_hz)), float(g_rad_s), float(g0_rad_s)))
+
+
+# Deterministic, and asked for with the same arguments by phi, theta and psi and by every observer
+# built in a process (a Table II run builds four): solved once.
+@functools.lru_cache(maxsize=64)
+def _design_bank(harmonics_hz: tuple[float, ...], g_rad_s: float, g0_rad_s: float) -> tuple[tuple[float, float], ...]:
+    w = 2.0 * np.pi * np.asarray(harmonics_hz, dtype=float)
+    if w.size == 0:
+        return ()
+
+    def residual(log_rho):
+        q = proposed_q_response(w, g_rad_s, g0_rad_s, band_edges(w, np.exp(log_rho)))
+        return np.abs(1.0 - q)
+
+    x0 = np.full(w.size, np.log(1.3))
+    sol = least_squares(residual, x0, bounds=(np.log(BAND_RATIO_MIN), np.log(BAND_RATIO_MAX)))
+    return tuple(band_edges(w, np.exp(sol.x)))
+
+
+def high_frequency_gain(q: StateSpace) -> float:
+    """K in Q(s) ~ K/s as s -> inf (rad/s): C B for a strictly proper Q.
+
+    For g/(s+g) it is g; for eq. (18)-(19) it is g + g0 + sum_k (gh_k - gl_k).  A conventional Q with
+    this cut-off has the same high-frequency noise gain: the "conventional-matched" observer.
+    """
+    return float((q.C @ q.B)[0, 0])
+
+
+@jit
+def filter_step(M: np.ndarray, x: np.ndarray, u: np.ndarray, y: np.ndarray) -> None:
+    """One sample of x[k+1] = Ad x[k] + Bd u[k], y[k] = Cd x[k] + Dd u[k] as one product:
+    (y[k], x[k+1]) = M (x[k], u[k]) with M = [[Cd, Dd], [Ad, Bd]].  Writes y, updates x in place."""
+    z = matvec(M, np.concatenate((x, u)))
+    assign(y, z[: y.size])
+    assign(x, z[y.size :])
+
+
+@dataclass
+class DiscreteFilter:
+    """A streaming discrete multi-input multi-output filter x[k+1] = Ad x[k] + Bd u[k], y = Cd x + Dd u.
+
+    The state ``x`` is updated in place (callers may hold on to it)."""
+
+    Ad: np.ndarray
+    Bd: np.ndarray
+    Cd: np.ndarray
+    Dd: np.ndarray
+    dt_s: float
+
+    def __post_init__(self):
+        self.x = np.zeros(self.Ad.shape[0])
+        # Column-major: filter_step's product then runs through memory in order.
+        self.M = np.asfortranarray(np.block([[self.Cd, self.Dd], [self.Ad, self.Bd]]), dtype=float)
+
+    @classmethod
+    def from_continuous(cls, sys: StateSpace, dt_s: float, method: str = "bilinear") -> "DiscreteFilter":
+        """Discretise with scipy.signal.cont2discrete ('bilinear' is Tustin)."""
+        Ad, Bd, Cd, Dd, _ = signal.cont2discrete((sys.A, sys.B, sys.C, sys.D), dt_s, method=method)
+        return cls(np.asarray(Ad), np.asarray(Bd), np.asarray(Cd), np.asarray(Dd), dt_s)
+
+    def reset(self) -> None:
+        self.x[:] = 0.0
+
+    def step(self, u: np.ndarray) -> np.ndarray:
+        """Advance one sample with input u; returns y[k] = Cd x[k] + Dd u[k]."""
+        y = np.empty(self.Cd.shape[0])
+        filter_step(self.M, self.x, np.asarray(u, dtype=float), y)
+        return y
+
+    def freqresp(self, w_rad_s, out: int = 0, inp: int = 0) -> np.ndarray:
+        """Frequency response from input ``inp`` to output ``out`` at w (rad/s)."""
+        z = np.exp(1j * np.atleast_1d(np.asarray(w_rad_s, dtype=float)) * self.dt_s)
+        n = self.Ad.shape[0]
+        return np.array(
+            [self.Cd[out] @ np.linalg.solve(zi * np.eye(n) - self.Ad, self.Bd[:, inp]) + self.Dd[out, inp] for zi in z]
+        )
+
+
+def stack(systems) -> StateSpace:
+    """Block-diagonal MIMO system from independent systems (inputs and outputs concatenated)."""
+    return StateSpace(
+        block_diag(*[s.A for s in systems]),
+        block_diag(*[s.B for s in systems]),
+        block_diag(*[s.C for s in systems]),
+        block_diag(*[s.D for s in systems]),
+    )

@@ -1,0 +1,161 @@
+"""Hierarchical PD control with feed-forward and disturbance compensation (Section IV).
+
+Position (high level, NWU world), eq. (22)-(32):
+    mu    = p_dd_d + Kd (v_d - v) + Kp (p_d - p) - F_hat                      eq. (28)-(29)
+    U1    = m sqrt(mu_X^2 + mu_Y^2 + (mu_Z + g)^2)                            eq. (30)
+    phi_d = arcsin(m (s_psi mu_X - c_psi mu_Y) / U1)                         eq. (31), psi = psi*
+    theta_d = arcsin(m (c_psi mu_X + s_psi mu_Y) / (U1 cos phi_d))           eq. (32)
+  With psi* = 0 these are the printed -arcsin(mu_Y/U1) and arcsin(mu_X/(U1 cos phi_d)), with the
+  mass that ERRATA.md restores.  mu_Z + g is bounded below so that U1 keeps its sign (ERRATA.md),
+  and the arcsin arguments are bounded by sin(max_tilt).
+Attitude (low level, body), eq. (42)-(45), with the -tau_hat that eq. (42) requires:
+    U2 = Ixx (phi_dd_d + Kd e_phi_dot + Kp e_phi - tau_hat_phi)               eq. (43)
+  and likewise U3, U4.  phi_d, theta_d and their first two derivatives come from a second-order
+  command filter: without them the cascades are unstable with Table I gains (ERRATA.md).
+  Euler-angle rates are measured through eq. (11): Gamma_dot = E(Theta) eta.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy import signal
+
+from mavdob._jit import assign, jit
+from mavdob.frames import wrap_pi
+from mavdob.params import ControllerParams
+
+
+@jit
+def euler_rates(euler_rad: np.ndarray, omega_body_rad_s: np.ndarray) -> np.ndarray:
+    """Eq. (11): Euler-angle rates (phi_dot, theta_dot, psi_dot) from body rates (p, q, r).
+
+    (ERRATA.md: eq. (12) prints the relation the wrong way round.)"""
+    phi, theta = euler_rad[0], euler_rad[1]
+    p, q, r = omega_body_rad_s[0], omega_body_rad_s[1], omega_body_rad_s[2]
+    sf, cf = math.sin(phi), math.cos(phi)
+    ct = math.cos(theta)
+    tt = math.tan(theta)
+    return np.array([p + sf * tt * q + cf * tt * r, cf * q - sf * r, (sf * q + cf * r) / ct])
+
+
+@jit
+def command_filter_step(u, coeffs, state, initialise, out) -> None:
+    """One sample of y'' = w^2 (u - y) - 2 zeta w y' per channel j of u.
+
+    coeffs: (Ad00, Ad01, Ad10, Ad11, Bd0, Bd1, A10, A11, B1), see CommandFilter.  state (2, channels):
+    y and y', advanced in place (y set to u first when ``initialise``).  out (3, channels): y, y', y''."""
+    ad00, ad01, ad10, ad11, bd0, bd1, a10, a11, b1 = coeffs
+    for j in range(u.size):
+        if initialise:
+            state[0, j] = u[j]
+        y, yd = state[0, j], state[1, j]
+        out[0, j], out[1, j] = y, yd
+        out[2, j] = a10 * y + a11 * yd + b1 * u[j]
+        state[0, j] = ad00 * y + ad01 * yd + bd0 * u[j]
+        state[1, j] = ad10 * y + ad11 * yd + bd1 * u[j]
+
+
+class CommandFilter:
+    """Critically damped second-order filter y'' = w^2 (u - y) - 2 zeta w y', per channel.
+
+    Discretised exactly (zero-order hold on u) by scipy.signal.cont2discrete.  ``step`` returns
+    the filtered command and its first and second derivatives.  ``state`` is updated in place.
+    """
+
+    def __init__(self, omega_rad_s: float, zeta: float, dt_s: float, channels: int):
+        w = omega_rad_s
+        A = np.array([[0.0, 1.0], [-w * w, -2.0 * zeta * w]])
+        B = np.array([[0.0], [w * w]])
+        Ad, Bd, *_ = signal.cont2discrete((A, B, np.eye(2), np.zeros((2, 1))), dt_s, method="zoh")
+        self.A, self.Ad, self.Bd = A, Ad, Bd[:, 0]
+        self.B = B[:, 0]
+        self.coeffs = np.array([*Ad.ravel(), *self.Bd, A[1, 0], A[1, 1], self.B[1]])
+        self.state = np.zeros((2, channels))
+        self.initialised = False
+
+    def step(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        out = np.empty((3, self.state.shape[1]))
+        command_filter_step(np.asarray(u, dtype=float), self.coeffs, self.state, not self.initialised, out)
+        self.initialised = True
+        return out[0], out[1], out[2]
+
+
+@jit
+def position_law(pos_m, vel_m_s, pos_d_m, vel_d_m_s, acc_d_m_s2, f_hat_m_s2, c, mu) -> tuple[float, float, float]:
+    """Eq. (28)-(32) with the bounds of the module docstring.  Writes mu [m/s^2] (after bounds),
+    returns (U1 [N], phi_d, theta_d [rad]).  c: PositionController.constants."""
+    kp, kd = c[0:3], c[3:6]
+    m, g, mu_zg_min, mu_zg_max, lim, psi = c[6], c[7], c[8], c[9], c[10], c[11]
+    assign(mu, acc_d_m_s2 + kd * (vel_d_m_s - vel_m_s) + kp * (pos_d_m - pos_m) - f_hat_m_s2)
+    mu[2] = min(max(mu[2] + g, mu_zg_min), mu_zg_max) - g
+    u1 = m * math.sqrt(mu[0] ** 2 + mu[1] ** 2 + (mu[2] + g) ** 2)
+    cp, sp = math.cos(psi), math.sin(psi)
+    a_phi = m * (sp * mu[0] - cp * mu[1]) / u1
+    phi_d = math.asin(min(max(a_phi, -lim), lim))
+    a_theta = m * (cp * mu[0] + sp * mu[1]) / (u1 * math.cos(phi_d))
+    theta_d = math.asin(min(max(a_theta, -lim), lim))
+    return u1, phi_d, theta_d
+
+
+class PositionController:
+    """Eq. (22)-(32): PD + feed-forward + AbDOB compensation -> thrust U1 and desired angles."""
+
+    def __init__(self, params: ControllerParams, mass_kg: float, gravity_m_s2: float):
+        g = params.gains
+        self.kp = np.array(g.kp_position())
+        self.kd = np.array(g.kd_position())
+        self.params = params
+        self.m = mass_kg
+        self.g = gravity_m_s2
+        self.sin_max_tilt = math.sin(params.max_tilt_rad)
+        # The order position_law reads them in.
+        self.constants = np.array([*self.kp, *self.kd, mass_kg, gravity_m_s2, params.mu_z_plus_g_min_m_s2,
+                                   params.mu_z_plus_g_max_m_s2, self.sin_max_tilt, params.yaw_setpoint_rad])
+
+    def update(self, pos_m, vel_m_s, pos_d_m, vel_d_m_s, acc_d_m_s2, f_hat_m_s2):
+        """Returns (mu [m/s^2] after bounds, U1 [N], phi_d, theta_d [rad])."""
+        mu = np.empty(3)
+        args = (np.asarray(a, dtype=float) for a in (pos_m, vel_m_s, pos_d_m, vel_d_m_s, acc_d_m_s2, f_hat_m_s2))
+        u1, phi_d, theta_d = position_law(*args, self.constants, mu)
+        return mu, u1, phi_d, theta_d
+
+
+@jit
+def attitude_law(euler_rad, omega_body_rad_s, desired, tau_hat_rad_s2, c, euler_d, u) -> None:
+    """Eq. (42)-(45): U = I (Theta_d'' + Kd e' + Kp e - tau_hat), e = Theta_d - Theta (yaw wrapped).
+
+    desired (3, 2): command-filtered (phi_d, theta_d), their rates and accelerations; psi_d = c[9]
+    is held, so its rate and acceleration are 0.  c: AttitudeController.constants.  Writes the
+    desired angles to euler_d and (U2, U3, U4) [N m] to u."""
+    kp, kd, inertia, psi_d = c[0:3], c[3:6], c[6:9], c[9]
+    euler_d[0], euler_d[1], euler_d[2] = desired[0, 0], desired[0, 1], psi_d
+    rates_d = np.array([desired[1, 0], desired[1, 1], 0.0])
+    accs_d = np.array([desired[2, 0], desired[2, 1], 0.0])
+    e = euler_d - euler_rad
+    e[2] = wrap_pi(e[2])
+    e_dot = rates_d - euler_rates(euler_rad, omega_body_rad_s)
+    assign(u, inertia * (accs_d + kd * e_dot + kp * e - tau_hat_rad_s2))
+
+
+class AttitudeController:
+    """Eq. (42)-(45): PD + feed-forward of the desired-angle derivatives - VbDOB estimate."""
+
+    def __init__(self, params: ControllerParams, inertia_kg_m2, dt_s: float):
+        g = params.gains
+        self.kp = np.array(g.kp_attitude())
+        self.kd = np.array(g.kd_attitude())
+        self.inertia = np.array(inertia_kg_m2)
+        self.yaw_d = params.yaw_setpoint_rad
+        self.command_filter = CommandFilter(params.command_filter_omega_rad_s, params.command_filter_zeta, dt_s, 2)
+        # The order attitude_law reads them in.
+        self.constants = np.array([*self.kp, *self.kd, *self.inertia, self.yaw_d], dtype=float)
+
+    def update(self, euler_rad, omega_body_rad_s, phi_d_raw, theta_d_raw, tau_hat_rad_s2):
+        """Returns ((U2, U3, U4) [N m], filtered desired angles (phi_d, theta_d, psi_d))."""
+        desired = np.array(self.command_filter.step(np.array([phi_d_raw, theta_d_raw])))
+        u, euler_d = np.empty(3), np.empty(3)
+        attitude_law(np.asarray(euler_rad, dtype=float), np.asarray(omega_body_rad_s, dtype=float), desired,
+                     np.asarray(tau_hat_rad_s2, dtype=float), self.constants, euler_d, u)
+        return u, euler_d
