@@ -12,7 +12,8 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as apm
 
-from mavdob.captures.reader import Capture, autopilot_signals, read_tlog
+from mavdob.captures.reader import Capture, read_tlog
+from mavdob.captures.telemetry import autopilot_signals
 from mavdob.frames import rotation_zyx, wrap_pi
 
 PUNIT = "Punit-154_BlackBox-Parser_mav.tlog"
@@ -377,7 +378,7 @@ def test_autopilot_signals_punit(shared_tlogs_dir):
     assert sig.time_base == {"attitude": "time_boot_ms", "position": "time_boot_ms", "imu": "time_usec", "servo": "time_usec"}
     assert "no HIL_SENSOR" in sig.missing and "no thrust command" in sig.missing
     assert "no LOCAL_POSITION_NED" not in sig.missing
-    assert sig.dropped_nan == {}
+    assert all(st["dropped"] == {} and st["used"] == st["samples"] for st in sig.streams.values())
 
     # NED/FRD -> NWU/FLU, against the raw messages
     raw = cap.messages("ATTITUDE")
@@ -402,7 +403,7 @@ def test_autopilot_signals_punit(shared_tlogs_dir):
     assert sig.pos_world_m[:, 2].max() > 10.0  # it flew up, and up is +z
 
     # at rest (before the motors spin up) the FLU accelerometer reads +g on z
-    takeoff = sig.servo_time_s[np.argmax(sig.servo_pwm_us.max(axis=1) > 1100)]
+    takeoff = sig.motor_time_s[np.argmax(sig.motor_raw.max(axis=1) > 1100)]
     rest = sig.imu_time_s < takeoff
     assert rest.sum() > 20
     f_rest = sig.specific_force_body_m_s2[rest]
@@ -417,7 +418,7 @@ def test_autopilot_signals_punit(shared_tlogs_dir):
     # this SITL ran faster than real time, which the tlog's wall clock would have hidden
     assert np.allclose(np.diff(sig.attitude_time_s), 0.25, atol=0.005)
     assert sig.vehicle_clock_rate > 2.0
-    assert sig.servo_pwm_us.shape[1] == 4 and 900 <= sig.servo_pwm_us.min() and sig.servo_pwm_us.max() <= 2100
+    assert sig.motor_raw.shape[1] == 4 and 900 <= sig.motor_raw.min() and sig.motor_raw.max() <= 2100
 
 
 def test_autopilot_signals_drop_nan_and_report_missing(tmp_path):
@@ -431,7 +432,8 @@ def test_autopilot_signals_drop_nan_and_report_missing(tmp_path):
         chunks.append(_rec(T0_USEC + 100_000 * i + 10, imu.pack(mav)))
     cap = read_tlog(_write(tmp_path, chunks))
     sig = autopilot_signals(cap)
-    assert sig.dropped_nan == {"attitude": 1}
+    assert sig.streams["attitude"]["dropped"] == {"not_finite": 1}
+    assert sig.streams["attitude"]["samples"] == 10 and sig.streams["attitude"]["used"] == 9
     assert sig.euler_rad.shape == (9, 3)
     assert np.allclose(sig.euler_rad[0], [0.1, -0.2, -0.3])
     assert np.allclose(sig.omega_body_rad_s[0], [0.0, 0.0, -1.0])
@@ -439,4 +441,4 @@ def test_autopilot_signals_drop_nan_and_report_missing(tmp_path):
     assert np.allclose(sig.specific_force_body_m_s2, [0.0, 0.0, 9.80665])
     assert np.allclose(np.diff(sig.attitude_time_s[:4]), 0.1)
     assert "no LOCAL_POSITION_NED" in sig.missing and "no SERVO_OUTPUT_RAW" in sig.missing
-    assert sig.pos_world_m.shape == (0, 3) and sig.servo_pwm_us.shape == (0, 4)
+    assert sig.pos_world_m.shape == (0, 3) and sig.motor_raw.shape == (0, 4)

@@ -13,7 +13,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mavdob.captures import replay
+from mavdob.captures import playback, spectra, summary
+from mavdob.captures.analysis import analyse
+from mavdob.captures.logs import tlog_flight_log
+from mavdob.captures.thrust import thrust_torque_map
 from mavdob.commands import cli
 from mavdob.link import codec
 from mavdob.captures.reader import Capture, read_tlog
@@ -115,20 +118,24 @@ def test_shared_capture_replays_with_its_counts_and_spectra(shared_tlogs_dir, tm
     # what the capture lacks, said in the output and in the summary
     assert "no HIL_SENSOR" in s["missing"] and "no thrust command" in s["missing"]
     assert "lacks:" in out and "no HIL_SENSOR" in out
-    assert "thrust estimated from SERVO_OUTPUT_RAW" in out and "an assumption" in out
+    assert "thrust from SERVO_OUTPUT_RAW" in out and "an assumption" in out
     assert "Nyquist" in out
 
+    # an ArduCopter quad, flown once, calibrated by its own hover thrust
+    assert s["vehicle"]["mav_type"] == 2 and s["vehicle"]["multirotor"] and s["vehicle"]["layout"] in ("x", "plus")
+    assert len(s["flights"]) == 1 and s["thrust_model"]["calibration"].startswith("MOT_THST_HOVER")
     est = s["estimates"]["proposed"]
     assert set(est) == {"x", "y", "z", "phi", "theta", "psi"}
     for axis, e in est.items():
         # these captures stream at 2-4 Hz of the vehicle clock
         assert 0.5 <= e["nyquist_hz"] <= 3.0, (axis, e["nyquist_hz"])
         assert math.isfinite(e["rms"]) and e["rms"] > 0.0
-        assert 1 <= len(e["dominant_hz"]) <= replay.N_PEAKS
+        assert len(e["dominant_hz"]) <= spectra.N_PEAKS
         for f in e["dominant_hz"]:
-            assert math.isfinite(f) and 0.0 < f < e["nyquist_hz"]
-        # sorted by peak height
+            assert math.isfinite(f) and spectra.SKIP_BINS * e["resolution_hz"] <= f < e["nyquist_hz"]
+        # sorted by peak height, each one 10 dB above the floor
         assert e["peak_psd"] == sorted(e["peak_psd"], reverse=True)
+        assert all(snr >= spectra.MIN_SNR_DB for snr in e["peak_snr_db"])
 
 
 def test_damaged_shared_capture_reports_its_zero_tail(shared_tlogs_dir, capsys, tmp_path):
@@ -141,19 +148,14 @@ def test_damaged_shared_capture_reports_its_zero_tail(shared_tlogs_dir, capsys, 
 
 def test_thrust_calibration_and_frame_from_parameters(shared_tlogs_dir):
     cap = read_tlog(shared_tlogs_dir / PUNIT)
-    sc, label = replay.resolve_scenario(None, "autopilot")
-    res = replay.analyse_autopilot(cap, sc, label, ["proposed"])
+    sc, label = summary.resolve_scenario(None, "autopilot")
+    res = analyse(tlog_flight_log(cap), sc, label, ["proposed"])
     # Punit's ArduCopter says FRAME_TYPE 0: the "+" quad, motors 1 right, 2 left, 3 front, 4 back
-    assert res["frame"] == "plus"
-    tm = res["thrust_model"]
-    sig = res["_signals"]
-    model = replay.ThrustModel(tm["frame"], tm["pwm_min_us"], tm["pwm_max_us"],
-                               replay.thrust_torque_map("plus", sc.vehicle.arm_length_m, 0.016), tm["k_n"], 0, "")
-    total = model.thrusts(sig.servo_pwm_us).sum(axis=1)
-    running = total > 0
-    assert np.mean(total[running]) == pytest.approx(sc.vehicle.mass_kg * sc.vehicle.gravity_m_s2, rel=1e-9)
+    assert res["vehicle"]["layout"] == "plus" and res["thrust_model"]["frame"] == "plus"
+    # k from its MOT_THST_HOVER (0.39): four motors at the hover thrust carry m g
+    assert res["thrust_model"]["k_n"] == pytest.approx(sc.vehicle.mass_kg * sc.vehicle.gravity_m_s2 / (4 * 0.39), rel=1e-6)
     # the "+" map: motor 3 (front) alone pitches the nose up, which is -U3 in FLU (U3 = -x T)
-    M = replay.thrust_torque_map("plus", 0.25, 0.016)
+    M = thrust_torque_map("plus", 0.25, 0.016)
     assert M @ np.array([0, 0, 1.0, 0]) == pytest.approx([1.0, 0.0, -0.25, 0.016])
     # the right rotor (1, CCW) lifts the right side: a negative roll torque in FLU, and a CW reaction torque
     assert M @ np.array([1.0, 0, 0, 0]) == pytest.approx([1.0, -0.25, 0.0, -0.016])
@@ -190,11 +192,11 @@ def test_garbage_file_replays_and_says_what_it_lacks(capsys, tmp_path):
     path.write_bytes(bytes(range(256)) * 20 + b"\x00" * 500)
     out_json = tmp_path / "g.json"
     rc, out, err = _run_cli(capsys, path, "--json", out_json)
-    assert rc == 0, err
+    assert rc == 3, err  # nothing to estimate: the summary, and why
     s = json.loads(out_json.read_text())
     assert s["records"] == 0 and sum(s["skipped"].values()) > 0
     assert "no ATTITUDE" in s["missing"] and "no HIL_SENSOR" in s["missing"]
-    assert s["estimates"]["proposed"] == {}
+    assert s["estimates"] == {} and s["no_estimate"] and "no estimate: " in out
 
 
 # --------------------------------------------------------------------------------------------
@@ -389,7 +391,7 @@ def test_play_keeps_the_recorded_timing_scaled_by_speed(shared_tlogs_dir, monkey
     part = Capture(path=full.path, records=[r for r in full.records if r[0] - t0 <= 2_000_000])
     part.counts = dict(Counter(m.get_type() for _, m in part.records))
     rx = _Receiver(monkeypatch)
-    out = replay.play_capture(part, f"udpout:127.0.0.1:{rx.port}", speed=4.0)
+    out = playback.play_capture(part, f"udpout:127.0.0.1:{rx.port}", speed=4.0)
     got = rx.finish(len(part.records))
     assert dict(got) == part.counts
     span = (part.records[-1][0] - t0) * 1e-6
@@ -420,7 +422,7 @@ def test_play_schedule_with_a_fake_clock():
         msg.pack(mav)
         cap.records.append((5_000_000 + t, msg))
     conn = FakeConn()
-    out = replay.play_capture(cap, "unused", speed=2.0, sleep=sleep, clock=lambda: now[0], conn=conn)
+    out = playback.play_capture(cap, "unused", speed=2.0, sleep=sleep, clock=lambda: now[0], conn=conn)
     assert out["sent"] == 5
     assert np.allclose(np.array(conn.times) - 100.0, [0.0, 0.125, 0.5, 0.5, 1.5])
 

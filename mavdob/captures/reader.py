@@ -20,15 +20,20 @@ Damage never raises.  What is skipped is counted by reason:
   bad_incompat_flags a MAVLink 2 packet with incompatibility flags other than "signed"
   bad_<other>        other pymavlink decode errors (bad_payload, bad_signature, bad_data)
 
+A *lone* bad time stamp (a run of at most three records that leaves the record clock and comes
+back to it, e.g. one record moved by two days or stepped back once, see
+:func:`mavdob.captures.clocks.lone_outliers`) is not damage to the packet, whose CRC passed: the
+record is kept and its time set to the previous record's (``Capture.repaired_timestamps``).
+
+Packets whose message id the dialect does not know are kept as bytes (``Capture.unknown_records``)
+so that playback can forward them, as MAVProxy's does.
+
 ``Capture.skipped`` counts occurrences (one per packet for packet-level reasons, one per
 contiguous run for byte-level ones); ``Capture.skipped_bytes`` counts the bytes, so that the
 good records' bytes plus all skipped bytes add up to the file size.  A damaged packet is skipped
 on its own only when a plausible record follows it; otherwise the reader resynchronises.  The
 file is read whole into memory (captures are a few MB).  MAVLink's 16-bit CRC lets about one
 random frame in 65536 through; the timestamp test rejects nearly all of those in real captures.
-
-:func:`autopilot_signals` turns ArduPilot telemetry (NED world, FRD body) into arrays in the
-paper's frames (NWU world, FLU body, see :mod:`mavdob.frames`).
 """
 
 from __future__ import annotations
@@ -45,9 +50,7 @@ from typing import Any, Optional, Sequence, Union
 
 import numpy as np
 
-from mavdob.frames import flip_yz, wrap_pi
-
-STANDARD_GRAVITY_M_S2 = 9.80665
+from mavdob.captures.clocks import lone_outliers
 
 _MARKER_V1 = 0xFE
 _MARKER_V2 = 0xFD
@@ -73,6 +76,8 @@ class Capture:
     skipped / skipped_bytes: what the reader dropped, by reason (see module docstring).
     versions: MAVLink versions seen among the good packets ({1}, {2} or {1, 2}).
     unknown_ids: message id -> count for the ``unknown_msgid`` packets.
+    unknown_records: (index into records it came before, time_usec, raw bytes) of those packets.
+    repaired_timestamps: records whose lone outlying tlog time was set to the previous record's.
     """
 
     path: Path
@@ -82,6 +87,8 @@ class Capture:
     skipped_bytes: dict[str, int] = field(default_factory=dict)
     versions: set[int] = field(default_factory=set)
     unknown_ids: dict[int, int] = field(default_factory=dict)
+    unknown_records: list[tuple[int, int, bytes]] = field(default_factory=list)
+    repaired_timestamps: int = 0
     size_bytes: int = 0
 
     @property
@@ -159,7 +166,33 @@ def read_tlog(
         data = p.read_bytes()
     except OSError as exc:
         raise ValueError(f"cannot read tlog {p}: {exc}") from exc
-    return _TlogWalker(data, _dialect_module(dialect), max_time_jump_s).walk(Capture(path=p, size_bytes=len(data)))
+    cap = _TlogWalker(data, _dialect_module(dialect), max_time_jump_s).walk(Capture(path=p, size_bytes=len(data)))
+    repair_lone_timestamps(cap)
+    return cap
+
+
+# a record more than this after the previous one is out of line; one less than this before it is jitter
+_RECORD_STEP_LIMIT_S = 1.0
+
+
+def repair_lone_timestamps(cap: Capture) -> int:
+    """Set the tlog time of each lone outlying record to the previous record's; returns how many.
+
+    The ground station's clock only moves forward (equal stamps are allowed): a short run of
+    records off that line which comes back to it has damaged headers, and a playback or an analysis
+    taking them at their word would sleep for days or cut a stream in two.
+    """
+    if len(cap.records) < 3:
+        return 0
+    t = np.array([u for u, _ in cap.records], dtype=float) * 1e-6
+    bad = lone_outliers(t, _RECORD_STEP_LIMIT_S, slack=_RECORD_STEP_LIMIT_S)
+    for i in np.flatnonzero(bad):
+        prev = cap.records[i - 1][0] if i > 0 else next(u for (u, _), b in zip(cap.records, bad) if not b)
+        msg = cap.records[i][1]
+        msg._timestamp = prev * 1e-6
+        cap.records[i] = (prev, msg)
+    cap.repaired_timestamps = int(bad.sum())
+    return cap.repaired_timestamps
 
 
 def _dialect_module(dialect: str) -> Any:
@@ -316,6 +349,7 @@ class _TlogWalker:
                     if outcome == self.UNKNOWN:
                         skip("unknown_msgid", end - ofs)
                         unknown[_unknown_id(payload)] += 1
+                        cap.unknown_records.append((len(cap.records), t_usec, bytes(payload.get_msgbuf())))
                     else:
                         skip(_reason_for(payload), end - ofs)
                     ofs = end
@@ -355,207 +389,3 @@ def _unknown_id(msg: Any) -> int:
     if buf[0] == _MARKER_V2:
         return buf[7] | (buf[8] << 8) | (buf[9] << 16)
     return buf[5]
-
-
-# --------------------------------------------------------------------------------------------
-# Signals in the paper's frames
-
-
-@dataclass
-class AutopilotSignals:
-    """Autopilot telemetry from one vehicle, converted to the paper's frames (world NWU, body FLU).
-
-    Time bases (``*_time_s``) are seconds from the capture start (the first good tlog record),
-    spaced by the vehicle's own clock: ATTITUDE / LOCAL_POSITION_NED / SCALED_IMU* ``time_boot_ms``,
-    RAW_IMU and SERVO_OUTPUT_RAW ``time_usec``.  That clock carries no link jitter, and in a
-    SITL running faster than real time it is the one the physics ran on (the tlog's wall clock is
-    not).  It is placed on the capture's time axis by one offset for the whole vehicle, taken from
-    the earliest sample of any stream: vehicle_time - offset, so all streams stay aligned with each
-    other; they drift from the tlog clock by ``vehicle_clock_rate``.  A stream whose clock goes
-    backwards (a reboot, a 32-bit µs wrap) or is on another epoch (more than a day away) uses the
-    tlog timestamps, or its own offset, instead; ``time_base`` names what each stream used.
-
-    vehicle_clock_rate: vehicle seconds per tlog (wall) second, e.g. the SITL speed-up; NaN if unknown.
-    attitude: euler_rad (N, 3) ZYX (phi, theta, psi) of FLU in NWU; omega_body_rad_s (N, 3) FLU.
-    position: pos_world_m, vel_world_m_s (N, 3) NWU, relative to the EKF origin.
-    imu: specific_force_body_m_s2 (N, 3) FLU (reads +g on z at rest); imu_omega_body_rad_s (N, 3)
-        FLU; imu_source is the message used (RAW_IMU, SCALED_IMU, SCALED_IMU2 or SCALED_IMU3).
-    servo: servo_pwm_us (N, 4), servo1_raw..servo4_raw of output port 0, in ArduPilot's motor order.
-    dropped_nan: per stream, messages dropped because a field used was NaN or infinite.
-    missing: what the capture lacks for replay, e.g. "no HIL_SENSOR", "no thrust command".
-    """
-
-    system_id: Optional[int]
-    component_id: Optional[int]
-    vehicle_clock_rate: float
-    attitude_time_s: np.ndarray
-    euler_rad: np.ndarray
-    omega_body_rad_s: np.ndarray
-    position_time_s: np.ndarray
-    pos_world_m: np.ndarray
-    vel_world_m_s: np.ndarray
-    imu_time_s: np.ndarray
-    specific_force_body_m_s2: np.ndarray
-    imu_omega_body_rad_s: np.ndarray
-    imu_source: Optional[str]
-    servo_time_s: np.ndarray
-    servo_pwm_us: np.ndarray
-    time_base: dict[str, str] = field(default_factory=dict)
-    dropped_nan: dict[str, int] = field(default_factory=dict)
-    missing: list[str] = field(default_factory=list)
-
-
-_IMU_SOURCES = ("RAW_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3")
-_IMU_FIELDS = ("xacc", "yacc", "zacc", "xgyro", "ygyro", "zgyro")
-_THRUST_SOURCES = ("HIL_ACTUATOR_CONTROLS", "SET_ATTITUDE_TARGET", "ATTITUDE_TARGET", "ACTUATOR_OUTPUT_STATUS")
-# plausible accelerometer magnitude in mG: outside it the "RAW_IMU" holds ADC counts, not mG
-_ACC_PLAUSIBLE_MG = (200.0, 5000.0)
-_SAME_EPOCH_S = 86400.0
-
-
-@dataclass
-class _Stream:
-    """Samples of one message type before frame conversion (MAVLink units, NED/FRD)."""
-
-    values: np.ndarray  # (N, len(fields))
-    tlog_s: np.ndarray  # s from capture start
-    vehicle_s: np.ndarray  # the message's own clock, s
-    clock_field: str
-    dropped_nan: int = 0
-
-    def __len__(self) -> int:
-        return len(self.values)
-
-    @property
-    def clock_usable(self) -> bool:
-        return len(self) > 1 and bool(np.all(np.diff(self.vehicle_s) >= 0.0)) and self.vehicle_s[-1] > self.vehicle_s[0]
-
-
-def autopilot_signals(capture: Capture) -> AutopilotSignals:
-    """Extract ATTITUDE, LOCAL_POSITION_NED, an IMU stream and SERVO_OUTPUT_RAW, in NWU/FLU.
-
-    Only messages from the vehicle are used: the (system, component) that sends most of these
-    messages.  Units on the way in are ArduPilot's: accelerations in mG, rates in mrad/s (RAW_IMU
-    and SCALED_IMU*), angles in rad, positions in m, PWM in µs.  Messages with a NaN or infinite
-    field are dropped and counted in ``dropped_nan``.
-    """
-    source = _vehicle_source(capture)
-    t0 = capture.start_usec or 0
-
-    def stream(msg_type: str, fields: Sequence[str], clock_field: str, where=None) -> _Stream:
-        scale = 1e-6 if clock_field == "time_usec" else 1e-3
-        rows, tlog_s, vehicle_s, nan = [], [], [], 0
-        for t, m in capture.timed_messages(msg_type):
-            if source is not None and (m.get_srcSystem(), m.get_srcComponent()) != source:
-                continue
-            if where is not None and not where(m):
-                continue
-            vals = [float(getattr(m, f)) for f in fields]
-            if not all(math.isfinite(v) for v in vals):
-                nan += 1
-                continue
-            rows.append(vals)
-            tlog_s.append((t - t0) * 1e-6)
-            vehicle_s.append(float(getattr(m, clock_field)) * scale)
-        return _Stream(np.array(rows, dtype=float).reshape(-1, len(fields)), np.array(tlog_s), np.array(vehicle_s), clock_field, nan)
-
-    streams: dict[str, _Stream] = {
-        "attitude": stream("ATTITUDE", ("roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed"), "time_boot_ms"),
-        "position": stream("LOCAL_POSITION_NED", ("x", "y", "z", "vx", "vy", "vz"), "time_boot_ms"),
-        "servo": stream(
-            "SERVO_OUTPUT_RAW",
-            ("servo1_raw", "servo2_raw", "servo3_raw", "servo4_raw"),
-            "time_usec",
-            where=lambda m: getattr(m, "port", 0) == 0,
-        ),
-    }
-    imu_source = None
-    for name in _IMU_SOURCES:
-        if not capture.counts.get(name):
-            continue
-        where = _primary_instance(capture, name) if name == "RAW_IMU" else None
-        cand = stream(name, _IMU_FIELDS, "time_usec" if name == "RAW_IMU" else "time_boot_ms", where)
-        if not len(cand):
-            continue
-        acc_mg = float(np.median(np.linalg.norm(cand.values[:, :3], axis=1)))
-        plausible = _ACC_PLAUSIBLE_MG[0] <= acc_mg <= _ACC_PLAUSIBLE_MG[1]
-        if imu_source is None or plausible:
-            streams["imu"], imu_source = cand, name
-        if plausible:
-            break
-    streams.setdefault("imu", _Stream(np.empty((0, 6)), np.empty(0), np.empty(0), "time_usec"))
-
-    times, time_base, rate = _common_time_axes(streams)
-    att, lpn, imu, servo = (streams[k].values for k in ("attitude", "position", "imu", "servo"))
-
-    missing: list[str] = []
-    for key, label in (("attitude", "ATTITUDE"), ("position", "LOCAL_POSITION_NED"), ("imu", "IMU (RAW_IMU / SCALED_IMU*)"), ("servo", "SERVO_OUTPUT_RAW")):
-        if not len(streams[key]):
-            missing.append(f"no {label}")
-    for name in ("HIL_SENSOR", "HIL_STATE_QUATERNION", "HIL_ACTUATOR_CONTROLS"):
-        if not capture.counts.get(name):
-            missing.append(f"no {name}")
-    if not any(capture.counts.get(name) for name in _THRUST_SOURCES):
-        missing.append("no thrust command")
-
-    return AutopilotSignals(
-        system_id=source[0] if source else None,
-        component_id=source[1] if source else None,
-        vehicle_clock_rate=rate,
-        attitude_time_s=times["attitude"],
-        # FRD in NED -> FLU in NWU: (phi, theta, psi) -> (phi, -theta, -psi), see frames.py
-        euler_rad=np.column_stack([att[:, 0], -att[:, 1], wrap_pi(-att[:, 2])]),
-        omega_body_rad_s=flip_yz(att[:, 3:6]),
-        position_time_s=times["position"],
-        pos_world_m=flip_yz(lpn[:, :3]),
-        vel_world_m_s=flip_yz(lpn[:, 3:6]),
-        imu_time_s=times["imu"],
-        # an FRD accelerometer at rest reads (0, 0, -1000) mG: +g on z once flipped to FLU
-        specific_force_body_m_s2=flip_yz(imu[:, :3] * 1e-3 * STANDARD_GRAVITY_M_S2),
-        imu_omega_body_rad_s=flip_yz(imu[:, 3:6] * 1e-3),
-        imu_source=imu_source,
-        servo_time_s=times["servo"],
-        servo_pwm_us=servo,
-        time_base=time_base,
-        dropped_nan={k: s.dropped_nan for k, s in streams.items() if s.dropped_nan},
-        missing=missing,
-    )
-
-
-def _common_time_axes(streams: dict[str, _Stream]) -> tuple[dict[str, np.ndarray], dict[str, str], float]:
-    """Per-stream times on the capture axis, the clock each used, and the vehicle clock rate."""
-    usable = {k: s for k, s in streams.items() if s.clock_usable}
-    ref_key = min(usable, key=lambda k: usable[k].tlog_s[0]) if usable else None
-    ref_offset = usable[ref_key].vehicle_s[0] - usable[ref_key].tlog_s[0] if ref_key else 0.0
-    rate = float("nan")
-    if ref_key is not None and usable[ref_key].tlog_s[-1] > usable[ref_key].tlog_s[0]:
-        rate = float(np.polyfit(usable[ref_key].tlog_s, usable[ref_key].vehicle_s, 1)[0])
-
-    times: dict[str, np.ndarray] = {}
-    base: dict[str, str] = {}
-    for key, s in streams.items():
-        if not len(s):
-            times[key] = np.empty(0)
-        elif key in usable:
-            own_offset = s.vehicle_s[0] - s.tlog_s[0]
-            if abs(own_offset - ref_offset) <= _SAME_EPOCH_S:
-                times[key], base[key] = s.vehicle_s - ref_offset, s.clock_field
-            else:
-                times[key], base[key] = s.vehicle_s - own_offset, f"{s.clock_field} (own offset)"
-        else:
-            times[key], base[key] = s.tlog_s.copy(), "tlog"
-    return times, base, rate
-
-
-def _vehicle_source(capture: Capture) -> Optional[tuple[int, int]]:
-    """(system, component) sending most of the autopilot telemetry used here."""
-    wanted = {"ATTITUDE", "LOCAL_POSITION_NED", "SERVO_OUTPUT_RAW", *_IMU_SOURCES}
-    senders = Counter((m.get_srcSystem(), m.get_srcComponent()) for _, m in capture.records if m.get_type() in wanted)
-    return senders.most_common(1)[0][0] if senders else None
-
-
-def _primary_instance(capture: Capture, msg_type: str):
-    """Filter keeping the most common ``id`` (IMU instance) of a multi-instance message."""
-    ids = Counter(getattr(m, "id", 0) for m in capture.messages(msg_type))
-    primary = ids.most_common(1)[0][0] if ids else 0
-    return lambda m: getattr(m, "id", 0) == primary
