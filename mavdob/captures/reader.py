@@ -39,7 +39,6 @@ random frame in 65536 through; the timestamp test rejects nearly all of those in
 from __future__ import annotations
 
 import importlib
-import math
 import os
 import re
 import struct
