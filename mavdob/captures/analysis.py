@@ -42,6 +42,8 @@ ESTIMATE_UNIT = {"x": "m/s^2", "y": "m/s^2", "z": "m/s^2", "phi": "rad/s^2", "th
 # the observers' start-up left out of each flight: the slowest loop here (x/y, Q at 5 rad/s) settles to 1 %
 # in about 1 s
 SETTLE_S = 2.0
+# an in-air mean thrust this far (relative) from the hover-thrust parameter is reported
+HOVER_MISMATCH = 0.15
 # a gyro stream this much faster than ATTITUDE's rates is used for the VbDOB instead (a ULog's sensor_combined)
 FASTER_GYRO = 1.5
 
@@ -185,8 +187,17 @@ def analyse(log: FlightLog, scenario: Scenario, scenario_label: str, observers: 
     if thrust is None:
         result["no_estimate"] = "no motor outputs in the air and no hover-thrust parameter: the thrust is unknown"
         return result
+    air_t = curve.thrust_fraction(sig.motor_raw[in_flights(sig.motor_time_s, flights)])
+    mean_t = float(np.mean(air_t)) if len(air_t) else None
     result["thrust_model"] = {"frame": thrust.frame, "curve": curve.source, "k_n": thrust.k_n,
-                              "calibration": thrust.calibration, "calibration_samples": thrust.calibration_samples}
+                              "calibration": thrust.calibration, "calibration_samples": thrust.calibration_samples,
+                              "in_air_mean_thrust_fraction": mean_t}
+    hover = hover_thrust(params)
+    if hover is not None and mean_t and abs(mean_t / hover[0] - 1.0) > HOVER_MISMATCH:
+        notes.append(f"the flights average a thrust of {mean_t:.3g} per motor, {100 * (mean_t / hover[0] - 1):+.0f} % "
+                     f"from {hover[1].split(' (')[0]}: the parameter is stale, or the thrust curve here leaves out what "
+                     "the autopilot adds (battery-voltage scaling), or the vehicle carried a load; the mean F_Z shows it "
+                     f"as about {-vehicle.gravity_m_s2 * (mean_t / hover[0] - 1):.2g} m/s^2")
     notes.append(f"thrust from {sig.motor_source}: T_i = k t_i, t_i from the {curve.source}; k = {thrust.k_n:.4g} N, "
                  f"from {thrust.calibration} -- an assumption about the motors")
     notes.append(f"vehicle: m = {vehicle.mass_kg:g} kg, I = ({', '.join(f'{v:g}' for v in vehicle.inertia_kg_m2)}) kg m^2, "
