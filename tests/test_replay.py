@@ -459,3 +459,22 @@ def test_capture_of_the_two_real_processes_replays_identically(tmp_path, capsys)
     r = s["runs"]["proposed"]
     assert r["identical"] and r["matched"] == s["counts"]["HIL_SENSOR"] == 200
     assert s["runs"]["conventional"]["max_abs_difference"] > 0
+
+
+def test_play_of_a_capture_with_a_record_moved_by_two_days_over_udp(tmp_path, monkeypatch, capsys):
+    """The issue's case: 0.2 s of capture at --speed 10000 took 17 s; every packet still arrives."""
+    import autopilot_synth as S
+
+    recs = S.records(S.Synth(flights=[], duration_s=2.0))
+    i = S.first_index(recs, "ATTITUDE", after_s=1.0)
+    path = S.write(tmp_path / "moved.tlog", S.set_timestamp(recs, i, recs[i][0] + 2 * 86400 * 10**6))
+    rx = _Receiver(monkeypatch)
+    out_json = tmp_path / "p.json"
+    rc, out, err = _run_cli(capsys, path, "--play", f"udpout:127.0.0.1:{rx.port}", "--speed", "10000",
+                            "--json", out_json)
+    assert rc == 0, err
+    got = rx.finish(len(recs))
+    assert sum(got.values()) == len(recs)
+    s = json.loads(out_json.read_text())
+    assert s["repaired_timestamps"] == 1 and s["schedule_s"] == pytest.approx(1.9, abs=1e-6)
+    assert "gaps shortened to 2 s: 0" in out

@@ -29,6 +29,8 @@ TOPICS = {
     "vehicle_local_position": ("uint64_t timestamp;float x;float y;float z;float vx;float vy;float vz;", "<Q6f"),
     "actuator_outputs": ("uint64_t timestamp;uint32_t noutputs;float[16] output;", "<QI16f"),
     "vehicle_status": ("uint64_t timestamp;uint8_t arming_state;uint8_t system_type;", "<QBB"),
+    "actuator_motors": ("uint64_t timestamp;float[12] control;", "<Q12f"),
+    "vehicle_land_detected": ("uint64_t timestamp;bool landed;", "<Q?"),
 }
 DISTURBANCE_HZ = 20.0
 
@@ -59,8 +61,10 @@ class ULogWriter:
         self.fh.close()
 
 
-def write_px4_flight(path: Path, flight=(5.0, 25.0), duration_s: float = 30.0, hover: float = 0.45) -> Path:
-    """A PX4 quad-X: armed around the flight, PWM 1000-2000 linear in thrust (THR_MDL_FAC 0)."""
+def write_px4_flight(path: Path, flight=(5.0, 25.0), duration_s: float = 30.0, hover: float = 0.45,
+                     newer: bool = False) -> Path:
+    """A PX4 quad-X: armed around the flight, PWM 1000-2000 linear in thrust (THR_MDL_FAC 0); ``newer``:
+    as PX4 1.13 on logs it, normalised actuator_motors (NaN when stopped) and vehicle_land_detected."""
     w = ULogWriter(path)
     w.definitions({"MAV_TYPE": 2, "SYS_AUTOSTART": 4001, "MPC_THR_HOVER": hover, "PWM_MIN": 1000, "PWM_MAX": 2000,
                    "THR_MDL_FAC": 0.0})
@@ -78,7 +82,11 @@ def write_px4_flight(path: Path, flight=(5.0, 25.0), duration_s: float = 30.0, h
             w.data("sensor_combined", us, 0.0, 0.0, 0.0, 0.0, 0.0, -f_z)
         if k % 10 == 0:  # 100 Hz, level, yaw 0
             w.data("vehicle_attitude", us, 1.0, 0.0, 0.0, 0.0)
-        if k % 20 == 0:  # 50 Hz
+        if k % 20 == 0 and newer:  # 50 Hz
+            u = hover * thrust_acc / S.G if armed else math.nan
+            w.data("actuator_motors", us, *([u] * 4 + [math.nan] * 8))
+            w.data("vehicle_land_detected", us, not flying)
+        elif k % 20 == 0:
             pwm = 1000.0 + 1000.0 * hover * thrust_acc / S.G if armed else 900.0
             w.data("actuator_outputs", us, 4, *([pwm] * 4 + [900.0] * 12))
         if k % 100 == 0:  # 10 Hz
@@ -89,8 +97,9 @@ def write_px4_flight(path: Path, flight=(5.0, 25.0), duration_s: float = 30.0, h
     return path
 
 
-def test_a_px4_ulog_flight_shows_its_20_hz_disturbance(tmp_path, capsys):
-    path = write_px4_flight(tmp_path / "flight.ulg")
+@pytest.mark.parametrize("newer", [False, True], ids=["actuator_outputs", "actuator_motors"])
+def test_a_px4_ulog_flight_shows_its_20_hz_disturbance(tmp_path, capsys, newer):
+    path = write_px4_flight(tmp_path / "flight.ulg", newer=newer)
     out_json = tmp_path / "u.json"
     rc = cli.main(["replay", str(path), "--json", str(out_json)])
     out = capsys.readouterr().out
@@ -101,6 +110,7 @@ def test_a_px4_ulog_flight_shows_its_20_hz_disturbance(tmp_path, capsys):
     assert s["counts"]["sensor_combined"] == 7500
     assert s["streams"]["imu"]["rate_hz"] == pytest.approx(250.0, rel=1e-3)
     assert [(round(f["start_s"]), round(f["end_s"])) for f in s["flights"]] == [(5, 25)]
+    assert ("vehicle_land_detected" in s["flights_source"]) is newer
     assert s["thrust_model"]["calibration"].startswith("MPC_THR_HOVER = 0.45")
     z = s["estimates"]["proposed"]["z"]
     assert z["nyquist_hz"] == pytest.approx(125.0, rel=1e-3)
