@@ -82,14 +82,32 @@ def test_playback_caps_every_wait_and_counts_the_gaps_it_shortened(tmp_path):
     cap = read_tlog(S.write(tmp_path / "gap.tlog", recs))
     assert cap.repaired_timestamps == 1
     out, conn = _play_fake(cap, speed=1.0, max_gap_s=2.0)
-    assert out["gaps_shortened"] == 1 and out["steps_back"] == 0
+    assert out["gaps_shortened"] == 1 and out["late_records"] == 0
     assert conn.times[-1] == pytest.approx(cap.duration_s - 100.0 + 2.0, abs=1e-6)
     # without the repair the step back would be sent at once and counted, never slept on
     raw = read_tlog(S.write(tmp_path / "gap2.tlog", recs))
     raw.records[j] = (recs[j][0], raw.records[j][1])
     out, conn = _play_fake(raw, speed=1.0, max_gap_s=2.0)
-    assert out["steps_back"] == 1 and out["gaps_shortened"] == 2  # back down, and the day up again, capped
+    assert out["late_records"] == 1 and out["gaps_shortened"] == 2  # back down, and the day up again, capped
     assert max(np.diff(conn.times)) <= 2.0 + 1e-9
+
+
+def test_five_percent_of_the_bytes_flipped_plays_in_about_the_capture_s_own_time(tmp_path):
+    recs = S.records(S.Synth(flights=[(5.0, 15.0)], duration_s=20.0))
+    data = bytearray(S.write(tmp_path / "clean.tlog", recs).read_bytes())
+    rng = np.random.default_rng(9)
+    for i in rng.choice(len(data), size=len(data) // 20, replace=False):
+        data[i] ^= 1 << int(rng.integers(8))
+    damaged = tmp_path / "flipped.tlog"
+    damaged.write_bytes(bytes(data))
+    cap = read_tlog(damaged)
+    assert cap.total_skipped > 0 and len(cap.records) > 0
+    out, conn = _play_fake(cap, speed=100.0)
+    # the issue: hours at --speed 100.  Every wait is capped, so the schedule is the capture's span plus at
+    # most one cap per shortened gap
+    span = (recs[-1][0] - recs[0][0]) * 1e-6
+    assert out["schedule_s"] <= span + out["max_gap_s"] * out["gaps_shortened"] + 1e-6
+    assert conn.times[-1] <= (span + 2.0 * out["gaps_shortened"]) / 100.0 + 1e-6
 
 
 # --------------------------------------------------------------------------------------------
@@ -364,6 +382,13 @@ def test_shared_ulog_is_a_px4_quad_that_never_armed(shared_ulogs_dir, tmp_path, 
     assert s["counts"]["sensor_combined"] == 17070
     assert s["streams"]["imu"]["rate_hz"] == pytest.approx(250, rel=0.05)
     assert s["no_estimate"].startswith("nothing flew") and s["flights"] == []
+
+
+def test_autopilot_figures(tmp_path, capsys):
+    pytest.importorskip("matplotlib")  # figures are the 'plot' extra, not a test dependency
+    rc, out, _ = _replay(capsys, S.capture(tmp_path / "six.tlog", S.six_flights()), tmp_path, "--plots", tmp_path / "figs")
+    assert rc == 0 and "figures: 2 PNG files" in out
+    assert sorted(p.name for p in (tmp_path / "figs").glob("*.png")) == ["estimate_proposed.png", "spectrum_proposed.png"]
 
 
 def test_math_is_finite_in_the_json(tmp_path, capsys):

@@ -3,9 +3,11 @@
 Every packet's bytes (``msg.get_msgbuf()``, exactly as recorded; packets of message ids the dialect
 does not know included, as raw bytes) are written to a pymavlink connection with the recorded
 inter-packet timing, optionally sped up.  The timing is the tlog record clock (the capturing
-station's), taken step by step: a step longer than ``max_gap_s`` of capture time is shortened to it
-(a damaged timestamp or a long pause must not stall the playback for hours) and a step back is
-taken as no wait.  Both are counted.
+station's), followed by its latest time: a step forward longer than ``max_gap_s`` of capture time is
+shortened to it (a damaged timestamp or a long pause must not stall the playback for hours); a
+record behind the latest time is late and sent at once, and one more than ``max_gap_s`` behind
+makes its time the latest (the clock went back, or the record before was far ahead).  Both are
+counted, so a damaged time stamp lengthens a playback by at most ``max_gap_s``.
 """
 
 from __future__ import annotations
@@ -51,7 +53,7 @@ def play_capture(
     wait between two packets, in capture seconds.  ``conn``: an open pymavlink connection to use
     instead of opening ``connection`` (it is then not closed).
     Returns {"sent", "counts", "unknown_forwarded", "elapsed_s", "capture_span_s",
-    "gaps_shortened", "steps_back", "max_gap_s", "schedule_s"}.
+    "gaps_shortened", "late_records", "max_gap_s", "schedule_s"}.
     """
     if speed < 0 or not math.isfinite(speed):
         raise ValueError(f"speed must be a finite number >= 0, got {speed}")
@@ -67,19 +69,22 @@ def play_capture(
     sent = shortened = back = 0
     schedule = 0.0  # capture seconds after the first packet at which the current one is due
     start = clock()
-    prev = None
+    high = None  # the latest record time seen: a record behind it is late, sent at once
     try:
         for t_usec, buf, kind in _packets(cap):
-            if prev is not None:
-                step = (t_usec - prev) * 1e-6
-                if step < 0:
-                    back += 1
-                    step = 0.0
-                elif step > max_gap_s:
+            if high is None:
+                high = t_usec
+            elif t_usec > high:
+                step = (t_usec - high) * 1e-6
+                if step > max_gap_s:
                     shortened += 1
                     step = max_gap_s
                 schedule += step
-            prev = t_usec
+                high = t_usec
+            elif t_usec < high:
+                back += 1
+                if (high - t_usec) * 1e-6 > max_gap_s:
+                    high = t_usec  # the clock went back for good (or a record was far ahead): follow it
             if speed > 0:
                 delay = start + schedule / speed - clock()
                 if delay > 0:
@@ -92,4 +97,4 @@ def play_capture(
             conn.close()
     return {"sent": sent, "counts": dict(counts), "unknown_forwarded": counts.get("UNKNOWN", 0),
             "elapsed_s": clock() - start, "capture_span_s": cap.duration_s, "gaps_shortened": shortened,
-            "steps_back": back, "max_gap_s": max_gap_s, "schedule_s": schedule}
+            "late_records": back, "max_gap_s": max_gap_s, "schedule_s": schedule}

@@ -229,8 +229,8 @@ def _play(args, cap, ov) -> int:
         return 2
     print(f"sent {out['sent']} packets in {out['elapsed_s']:.2f} s "
           f"({out['unknown_forwarded']} of message ids the dialect does not know, forwarded as recorded)")
-    print(f"  gaps shortened to {out['max_gap_s']:g} s: {out['gaps_shortened']}; steps back in the record clock "
-          f"(sent at once): {out['steps_back']}")
+    print(f"  gaps shortened to {out['max_gap_s']:g} s: {out['gaps_shortened']}; records behind the record clock "
+          f"(late, sent at once): {out['late_records']}")
     top = sorted(out["counts"].items(), key=lambda kv: (-kv[1], kv[0]))
     print("  sent by type: " + ", ".join(f"{k} {v}" for k, v in top))
     if args.json:
