@@ -254,6 +254,28 @@ def test_bad_first_timestamp(tmp_path):
     assert cap.skipped == {"bad_timestamp": 1}
 
 
+@pytest.mark.parametrize("shift_s", [2 * 86400.0, -86400.0, 30.0, -5.0])
+def test_a_lone_record_time_off_the_clock_is_repaired_not_dropped(tmp_path, shift_s):
+    """Within the 3-day window, one record moved (ahead or back) keeps its packet; its time becomes the previous one's."""
+    recs = _good_records()
+    chunks = [_rec(*r) for r in recs]
+    chunks[9] = _rec(recs[9][0] + int(shift_s * 1e6), recs[9][1])
+    cap = read_tlog(_write(tmp_path, chunks))
+    assert _seq_and_types(cap)[:9] == _expected(recs, range(9)) and len(cap.records) == len(recs)
+    assert cap.skipped == {} and cap.repaired_timestamps == 1
+    assert cap.records[9][0] == recs[8][0] and cap.records[9][1]._timestamp == pytest.approx(recs[8][0] * 1e-6)
+    assert cap.duration_s == pytest.approx((recs[-1][0] - recs[0][0]) * 1e-6)
+
+
+def test_jitter_and_a_lasting_step_are_not_outliers(tmp_path):
+    recs = _good_records()
+    # two records logged 5 ms out of order (two writer threads), and a clock step of +1 h that lasts
+    recs[6], recs[7] = (recs[7][0] + 5000, recs[6][1]), (recs[6][0], recs[7][1])
+    recs = [(t + (3600 * 10**6 if i >= 20 else 0), p) for i, (t, p) in enumerate(recs)]
+    cap = read_tlog(_write(tmp_path, [_rec(*r) for r in recs]))
+    assert cap.repaired_timestamps == 0 and [t for t, _ in cap.records] == [t for t, _ in recs]
+
+
 @pytest.mark.parametrize("keep", [1, 5, 8, 12])
 def test_truncated_last_packet(tmp_path, keep):
     recs = _good_records()
