@@ -12,7 +12,8 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as apm
 
-from mavdob.captures.reader import Capture, autopilot_signals, read_tlog
+from mavdob.captures.reader import Capture, read_tlog
+from mavdob.captures.telemetry import autopilot_signals
 from mavdob.frames import rotation_zyx, wrap_pi
 
 PUNIT = "Punit-154_BlackBox-Parser_mav.tlog"
@@ -253,6 +254,28 @@ def test_bad_first_timestamp(tmp_path):
     assert cap.skipped == {"bad_timestamp": 1}
 
 
+@pytest.mark.parametrize("shift_s", [2 * 86400.0, -86400.0, 30.0, -5.0])
+def test_a_lone_record_time_off_the_clock_is_repaired_not_dropped(tmp_path, shift_s):
+    """Within the 3-day window, one record moved (ahead or back) keeps its packet; its time becomes the previous one's."""
+    recs = _good_records()
+    chunks = [_rec(*r) for r in recs]
+    chunks[9] = _rec(recs[9][0] + int(shift_s * 1e6), recs[9][1])
+    cap = read_tlog(_write(tmp_path, chunks))
+    assert _seq_and_types(cap)[:9] == _expected(recs, range(9)) and len(cap.records) == len(recs)
+    assert cap.skipped == {} and cap.repaired_timestamps == 1
+    assert cap.records[9][0] == recs[8][0] and cap.records[9][1]._timestamp == pytest.approx(recs[8][0] * 1e-6)
+    assert cap.duration_s == pytest.approx((recs[-1][0] - recs[0][0]) * 1e-6)
+
+
+def test_jitter_and_a_lasting_step_are_not_outliers(tmp_path):
+    recs = _good_records()
+    # two records logged 5 ms out of order (two writer threads), and a clock step of +1 h that lasts
+    recs[6], recs[7] = (recs[7][0] + 5000, recs[6][1]), (recs[6][0], recs[7][1])
+    recs = [(t + (3600 * 10**6 if i >= 20 else 0), p) for i, (t, p) in enumerate(recs)]
+    cap = read_tlog(_write(tmp_path, [_rec(*r) for r in recs]))
+    assert cap.repaired_timestamps == 0 and [t for t, _ in cap.records] == [t for t, _ in recs]
+
+
 @pytest.mark.parametrize("keep", [1, 5, 8, 12])
 def test_truncated_last_packet(tmp_path, keep):
     recs = _good_records()
@@ -377,7 +400,7 @@ def test_autopilot_signals_punit(shared_tlogs_dir):
     assert sig.time_base == {"attitude": "time_boot_ms", "position": "time_boot_ms", "imu": "time_usec", "servo": "time_usec"}
     assert "no HIL_SENSOR" in sig.missing and "no thrust command" in sig.missing
     assert "no LOCAL_POSITION_NED" not in sig.missing
-    assert sig.dropped_nan == {}
+    assert all(st["dropped"] == {} and st["used"] == st["samples"] for st in sig.streams.values())
 
     # NED/FRD -> NWU/FLU, against the raw messages
     raw = cap.messages("ATTITUDE")
@@ -402,7 +425,7 @@ def test_autopilot_signals_punit(shared_tlogs_dir):
     assert sig.pos_world_m[:, 2].max() > 10.0  # it flew up, and up is +z
 
     # at rest (before the motors spin up) the FLU accelerometer reads +g on z
-    takeoff = sig.servo_time_s[np.argmax(sig.servo_pwm_us.max(axis=1) > 1100)]
+    takeoff = sig.motor_time_s[np.argmax(sig.motor_raw.max(axis=1) > 1100)]
     rest = sig.imu_time_s < takeoff
     assert rest.sum() > 20
     f_rest = sig.specific_force_body_m_s2[rest]
@@ -417,7 +440,7 @@ def test_autopilot_signals_punit(shared_tlogs_dir):
     # this SITL ran faster than real time, which the tlog's wall clock would have hidden
     assert np.allclose(np.diff(sig.attitude_time_s), 0.25, atol=0.005)
     assert sig.vehicle_clock_rate > 2.0
-    assert sig.servo_pwm_us.shape[1] == 4 and 900 <= sig.servo_pwm_us.min() and sig.servo_pwm_us.max() <= 2100
+    assert sig.motor_raw.shape[1] == 4 and 900 <= sig.motor_raw.min() and sig.motor_raw.max() <= 2100
 
 
 def test_autopilot_signals_drop_nan_and_report_missing(tmp_path):
@@ -431,7 +454,8 @@ def test_autopilot_signals_drop_nan_and_report_missing(tmp_path):
         chunks.append(_rec(T0_USEC + 100_000 * i + 10, imu.pack(mav)))
     cap = read_tlog(_write(tmp_path, chunks))
     sig = autopilot_signals(cap)
-    assert sig.dropped_nan == {"attitude": 1}
+    assert sig.streams["attitude"]["dropped"] == {"not_finite": 1}
+    assert sig.streams["attitude"]["samples"] == 10 and sig.streams["attitude"]["used"] == 9
     assert sig.euler_rad.shape == (9, 3)
     assert np.allclose(sig.euler_rad[0], [0.1, -0.2, -0.3])
     assert np.allclose(sig.omega_body_rad_s[0], [0.0, 0.0, -1.0])
@@ -439,4 +463,4 @@ def test_autopilot_signals_drop_nan_and_report_missing(tmp_path):
     assert np.allclose(sig.specific_force_body_m_s2, [0.0, 0.0, 9.80665])
     assert np.allclose(np.diff(sig.attitude_time_s[:4]), 0.1)
     assert "no LOCAL_POSITION_NED" in sig.missing and "no SERVO_OUTPUT_RAW" in sig.missing
-    assert sig.pos_world_m.shape == (0, 3) and sig.servo_pwm_us.shape == (0, 4)
+    assert sig.pos_world_m.shape == (0, 3) and sig.motor_raw.shape == (0, 4)
