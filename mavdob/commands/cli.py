@@ -16,7 +16,7 @@ COMMANDS = {
     "table2": ("mavdob.commands.table2", 'fly a scenario in-process with each observer and print Table II'),
     "controller": ("mavdob.commands.controller", 'run the controller as a MAVLink HIL autopilot: HIL_SENSOR in, HIL_ACTUATOR_CONTROLS out'),
     "fly": ("mavdob.commands.fly", 'fly a scenario with simulator and controller as two processes over MAVLink and print Table II'),
-    "replay": ("mavdob.commands.replay", "replay a MAVLink capture (.tlog): re-run the controller on our own link, or the observers on an autopilot's"),
+    "replay": ("mavdob.commands.replay", "replay a capture (.tlog, or a PX4 .ulg): re-run the controller on our own link, or the observers on an autopilot's"),
     "proxy": ("mavdob.commands.proxy", 'relay a MAVLink UDP link with seeded loss, bursts, duplication, reordering, delay, corruption, blackout'),
     "fuzz": ("mavdob.commands.fuzz", 'feed generated and mutated MAVLink frames to the receiving code of the controller and the simulator'),
     "robustness": ("mavdob.commands.robustness", 'Table II RMS errors in real time through the fault proxy: loss 0-30 %, bursts, jitter; PASS/FAIL targets'),

@@ -18,7 +18,7 @@ from mavdob.commands.common import positive_arg
 from mavdob.config import OBSERVER_NAMES, ConfigError
 
 # (repeated in commands/cli.py COMMANDS; the capture may also be a PX4 .ulg, see EXAMPLE)
-HELP = "replay a MAVLink capture (.tlog): re-run the controller on our own link, or the observers on an autopilot's"
+HELP = "replay a capture (.tlog, or a PX4 .ulg): re-run the controller on our own link, or the observers on an autopilot's"
 EXAMPLE = """modes (chosen from the capture's contents):
   own link   (HIL_SENSOR present)  re-run a fresh controller (ControllerNode + ControllerCore) on the
              recorded simulator messages and compare its HIL_ACTUATOR_CONTROLS with the recorded ones
