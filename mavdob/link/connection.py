@@ -10,6 +10,10 @@ port are accepted.  A pymavlink connection string can also name a serial device,
 read or write, an executable to run, a UDP broadcast or a websocket, and none of those gets
 through.
 
+A listening end (udpin:, tcpin:) owns its port: it is bound without SO_REUSEADDR (UDP) and never
+with SO_REUSEPORT, so no other socket, of any local user, can bind the same port and take its
+datagrams; and a port already taken is refused at start-up (``PortInUse``).
+
 ``Receiver`` is each process's single way in.  It reads raw datagrams (UDP) or stream chunks (TCP)
 from the connection's socket and passes them through the process's ``guard.InboundGuard``.
 Only accepted messages come out, and they go to pymavlink's ``post_message`` (its bookkeeping
@@ -22,6 +26,7 @@ send to all of them.  A udpout: end takes datagrams only from the address it was
 from __future__ import annotations
 
 import collections
+import contextlib
 import errno
 import os
 import re
@@ -48,35 +53,73 @@ def open_link(connect: str, source_system: int, source_component: int) -> Any:
     os.environ["MAVLINK20"] = "1"
     from pymavlink import mavutil
 
-    if scheme == "udpin":
-        _warn_if_udp_port_taken(connect)
-    conn = mavutil.mavlink_connection(
-        connect, source_system=source_system, source_component=source_component, dialect=codec.DIALECT_NAME
-    )
+    with _exclusive_binds(mavutil):
+        try:
+            conn = mavutil.mavlink_connection(
+                connect, source_system=source_system, source_component=source_component, dialect=codec.DIALECT_NAME
+            )
+        except OSError as exc:
+            if exc.errno == errno.EADDRINUSE:
+                raise PortInUse(scheme, host, port) from None
+            raise
     if conn.mav.__class__.__module__ != codec.DIALECT.__name__:
         raise RuntimeError(f"pymavlink gave the {conn.mav.__class__.__module__} dialect, expected {codec.DIALECT.__name__}")
     return conn
 
 
-def _warn_if_udp_port_taken(connect: str) -> None:
-    """pymavlink binds udpin sockets with SO_REUSEADDR, so a second listener on the same port binds
-    silently and the two wait for each other for ever.  Probe without it and say so."""
+class PortInUse(OSError):
+    """The port a udpin:/tcpin: end would listen on is already bound by another socket."""
+
+    def __init__(self, scheme: str, host: str, port: int):
+        proto = "UDP" if scheme == "udpin" else "TCP"
+        super().__init__(errno.EADDRINUSE, f"{proto} port {host}:{port} is already in use by another socket; "
+                                           "refusing to share it (if that is the other end of this link, one "
+                                           "side must use udpout:/tcp: instead)")
+        self.scheme, self.host, self.port = scheme, host, port
+
+    def __str__(self) -> str:
+        return self.strerror
+
+
+class _ExclusiveSocket(socket.socket):
+    """A socket that never turns on SO_REUSEADDR for UDP, nor SO_REUSEPORT at all.
+
+    pymavlink's mavudp sets SO_REUSEADDR before it binds a udpin socket.  On Linux that lets any
+    later socket that also sets it bind the same address and port, by any local user, and take
+    the datagrams (issue 12, item 1).  Without it, a second bind fails with EADDRINUSE whatever
+    options the second socket sets.  SO_REUSEPORT would share the port the same way.
+    TCP keeps SO_REUSEADDR: on Linux it never lets a second socket bind a port that is
+    listening (tests/test_sockets.py checks it), and it lets a restarted tcpin: end bind while
+    connections of its previous run are still in TIME_WAIT."""
+
+    def setsockopt(self, level, option, value, *rest):
+        if level == socket.SOL_SOCKET:
+            if option == getattr(socket, "SO_REUSEPORT", None):
+                return None
+            if option == socket.SO_REUSEADDR and self.type == socket.SOCK_DGRAM:
+                return None
+        return super().setsockopt(level, option, value, *rest)
+
+
+class _SocketModule:
+    """``socket`` as mavutil sees it while a connection is made: the same, but socket() is _ExclusiveSocket."""
+
+    def __init__(self):
+        self.socket = _ExclusiveSocket
+
+    def __getattr__(self, name):
+        return getattr(socket, name)
+
+
+@contextlib.contextmanager
+def _exclusive_binds(mavutil):
+    """mavutil's sockets are made as _ExclusiveSocket for the duration (one thread makes connections)."""
+    saved = mavutil.socket
+    mavutil.socket = _SocketModule()
     try:
-        host, port = connect.split(":", 1)[1].rsplit(":", 1)
-        probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            probe.bind((host, int(port)))
-        except OSError as exc:
-            if exc.errno == errno.EADDRINUSE:
-                print(
-                    f"warning: UDP port {port} is already bound by another process; if that is the other "
-                    "end of this link, one side must use udpout: instead of udpin:",
-                    file=sys.stderr,
-                )
-        finally:
-            probe.close()
-    except ValueError:
-        pass
+        yield
+    finally:
+        mavutil.socket = saved
 
 
 def peer_known(conn: Any) -> bool:
