@@ -407,17 +407,55 @@ def test_cli_refuses_a_file_as_connect_and_creates_nothing(argv_prefix, tmp_path
 def test_feed_never_raises_and_counts_every_drop():
     g = InboundGuard(CONTROLLER, AllowList.parse("1:200"), log=lambda text: None)
     rng = np.random.default_rng(0)
-    for i in range(3000):
+    good = pack(packer(1, 200), codec.encode_attitude(1001, _level_measurement()))
+    n = 3000
+    for i in range(n):
         data = rng.integers(0, 256, size=int(rng.integers(0, 300)), dtype=np.uint8).tobytes()
         if i % 3 == 0:  # start at a frame marker, so the header and CRC paths are exercised too
             data = bytes([0xFD if i % 2 else 0xFE]) + data
+        if i % 5 == 0:  # a genuine header with damage after it: decoded, then refused (bad CRC)
+            data = good[:12] + data[:len(good) - 12]
         assert g.feed(data, float(i)) == []
     c = g.counters
     assert c.accepted == 0 and c.dropped[G.GUARD_ERROR] == 0
-    assert c.dropped[G.GARBAGE] > 0 and c.dropped[G.TRUNCATED] > 0 and c.dropped[G.BAD_CRC] > 0
+    for reason in (G.GARBAGE, G.TRUNCATED, G.BAD_CRC, G.OVERSIZED, G.MULTIPLE_FRAMES):
+        assert c.dropped[reason] > 0, reason
+    # every non-empty datagram is counted under exactly one reason
+    empty = c.datagrams - c.dropped_total
+    assert 0 <= empty < 30 and c.dropped_total + empty == n
     # a valid message right after all that is accepted: the parser starts clean on each datagram
-    msg = codec.encode_attitude(1001, _level_measurement())
-    assert len(g.feed(pack(packer(1, 200), msg), 1e4)) == 1
+    assert len(g.feed(good, 1e4)) == 1
+
+
+def _sensor_bytes(system: int = 1, component: int = 200, key: bytes | None = None) -> bytes:
+    from sim_bridge.bridge import SimBridge
+
+    bridge = SimBridge(None, load_scenario("paper"), seed=1)
+    return pack(packer(system, component, key), bridge.sample_messages(0, bridge.sim.measure())[-1])
+
+
+def test_hostile_datagrams_are_dropped_unread_and_their_cost_counted():
+    """A 64 KB datagram, several frames in one datagram, and frames from a stranger (signed with
+    the right key or not) are dropped from their length and header bytes: pymavlink never parses
+    them (``decoded`` stays 0) nor checks a signature; bytes and time are counted."""
+    key = b"k" * 32
+    g = InboundGuard(CONTROLLER, AllowList.parse("1:200"), signing_key=key, log=lambda text: None)
+    signatures = lambda: (g.parser.signing.goodsig_count, g.parser.signing.badsig_count)  # noqa: E731
+    genuine = _sensor_bytes(key=key)
+    big = genuine * (65_000 // len(genuine))
+    stranger = _sensor_bytes(66, 6, key)
+    cases = [(big, G.OVERSIZED), (genuine + genuine, G.MULTIPLE_FRAMES), (stranger, G.WRONG_SENDER),
+             (_sensor_bytes(1, 200), G.UNSIGNED), (genuine[:-1], G.TRUNCATED)]
+    for data, reason in cases:
+        before = dict(g.counters.dropped)
+        assert g.feed(data, 1.0) == []
+        assert {r: g.counters.dropped[r] - before[r] for r in before if g.counters.dropped[r] != before[r]} == {reason: 1}
+    c = g.counters
+    assert c.decoded == 0 and c.unread_drops == len(cases) and signatures() == (0, 0)
+    assert c.dropped_bytes == sum(len(d) for d, _ in cases) and c.drop_time_s > 0
+    link = g.summary()
+    assert link["drop_cost"]["dropped_bytes"] == c.dropped_bytes and link["drop_cost"]["unread_drops"] == len(cases)
+    assert len(g.feed(genuine, 2.0)) == 1 and c.decoded == 1 and signatures() == (1, 0)
 
 
 def test_check_refuses_a_message_object_built_outside_the_parser():
@@ -690,6 +728,52 @@ def test_listening_controller_answers_only_an_accepted_sender(ctl):
             stranger.recvfrom(65535)
     assert ctl.conn.clients == {ctl.sock.getsockname()}
     ctl.step(1)
+
+
+def test_an_accepted_heartbeat_from_elsewhere_does_not_redirect_the_answers():
+    """Unsigned, a HEARTBEAT or COMMAND_ACK with the simulator's ids from another address is
+    accepted (the allow-list is not authentication), but a listening controller keeps answering
+    the address the accepted HIL_SENSOR came from.  Both forgeries arrive right after the genuine
+    sample, before the controller reads, as they would under a steady stream of them."""
+    from mavdob.link.connection import Receiver
+
+    port = free_udp_port()
+    conn = open_link(f"udpin:127.0.0.1:{port}", 1, 1)
+    guard = InboundGuard(CONTROLLER, AllowList.parse("1:200"), log=lambda text: None)
+    receiver = Receiver(conn, guard)
+    tx = packer(1, 200)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sim, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as forger:
+        sim.bind(("127.0.0.1", 0))
+        forger.bind(("127.0.0.1", 0))
+        sim.sendto(_sensor_bytes(), ("127.0.0.1", port))
+        forger.sendto(pack(tx, common.MAVLink_heartbeat_message(2, 0, 0, 0, 4, 3)), ("127.0.0.1", port))
+        forger.sendto(pack(tx, common.MAVLink_command_ack_message(511, 0, 0, 0, 1, 1)), ("127.0.0.1", port))
+        got = []
+        wait_until(lambda: got.extend(receiver.poll(0.1)) or len(got) == 3, what="three messages accepted")
+        assert [m.get_type() for m in got] == ["HIL_SENSOR", "HEARTBEAT", "COMMAND_ACK"]
+        assert receiver.peer_address == sim.getsockname() and conn.clients == {sim.getsockname()}
+        forger.sendto(_sensor_bytes(), ("127.0.0.1", port))  # an accepted HIL_SENSOR does steer (unsigned)
+        wait_until(lambda: got.extend(receiver.poll(0.1)) or len(got) == 4, what="the fourth message")
+        assert receiver.peer_address == forger.getsockname()
+    conn.close()
+
+
+def test_one_forged_sensor_59_s_ahead_does_not_lock_the_controller_out(ctl):
+    """Unsigned, one HIL_SENSOR 59 s ahead (inside the 60 s jump window) is accepted; the genuine
+    stream behind it is then time_backwards, until RESYNC_SAMPLES of it in a row take it back."""
+    from mavdob.link.sessions import RESYNC_SAMPLES
+
+    ctl.step(1)
+    ctl.send(ctl.sensor(1 + 59_000))
+    ctl.answer_to(ctl.t(1 + 59_000))
+    before = ctl.node.counters.core_updates
+    for k in range(2, 2 + RESYNC_SAMPLES - 1):
+        ctl.send(*ctl.bundle(k))
+    wait_until(lambda: ctl.dropped(G.TIME_BACKWARDS) >= RESYNC_SAMPLES - 1, what="the genuine stream dropped")
+    for k in range(2 + RESYNC_SAMPLES - 1, 2 + RESYNC_SAMPLES + 20):
+        assert ctl.step(k).time_usec == ctl.t(k)
+    assert ctl.guard.counters.notes[G.TIME_RESYNC] == 1
+    assert ctl.node.counters.core_updates - before >= 20  # flown again, not just answered
 
 
 # --------------------------------------------------------------------------------------------

@@ -18,7 +18,8 @@ datagrams; and a port already taken is refused at start-up (``PortInUse``).
 from the connection's socket and passes them through the process's ``guard.InboundGuard``.
 Only accepted messages come out, and they go to pymavlink's ``post_message`` (its bookkeeping
 and our --tlog hook).  It also decides which address a listening (udpin:) end answers: the sender
-of the last *accepted* message.  pymavlink alone would add every sender to its client list and
+of the last *accepted* message of the types that steer it (``guard.Profile.answer_to``).
+pymavlink alone would add every sender to its client list and
 send to all of them.  A udpout: end takes datagrams only from the address it was told to use
 (anything else is wrong_address).
 """
@@ -214,7 +215,8 @@ class Receiver:
         self.pending: collections.deque = collections.deque()
         self.udp = hasattr(conn, "udp_server")
         self.listening = bool(getattr(conn, "udp_server", False))
-        self.peer_address: tuple | None = None  # udpin: where answers go (the last accepted sender)
+        self.peer_address: tuple | None = None  # udpin: where answers go (see _adopt)
+        self.answer_to = getattr(getattr(guard, "profile", None), "answer_to", frozenset())
 
     def poll(self, timeout_s: float) -> Iterator[Any]:
         if not self.pending:
@@ -256,14 +258,15 @@ class Receiver:
                 continue
             msgs = guard.feed(data, now, datagram=True)
             if msgs:
-                if self.listening:
+                if self.listening and (self.peer_address is None or msgs[-1].get_type() in self.answer_to):
                     self._adopt(addr)
                 for m in msgs:
                     conn.post_message(m)
                 self.pending.extend(msgs)
 
     def _adopt(self, addr: tuple) -> None:
-        """udpin: answer the sender of the last accepted message, and only it."""
+        """udpin: answer this address, and only it: the sender of the first accepted message, then of
+        the last accepted one of the profile's ``answer_to`` types (the controller: HIL_SENSOR)."""
         conn = self.conn
         if self.peer_address != addr:
             if self.peer_address is not None:

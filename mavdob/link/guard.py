@@ -1,4 +1,4 @@
-"""The inbound guard: what each process lets in from its MAVLink link.
+"""The inbound guard: what each process lets in from its MAVLink link (the feed/check pipeline).
 
 Both processes (``mavdob controller`` and ``mavdob-sim``) pass every datagram through one
 ``InboundGuard`` before a handler sees it.  The single dispatch point is
@@ -10,46 +10,48 @@ Both processes (``mavdob controller`` and ``mavdob-sim``) pass every datagram th
     guard.counters.dropped["bad_crc"]                                 # drops by reason
     guard.summary()                                                   # JSON-ready, for --json "link"
 
+The parts: the drop reasons (``reasons.py``), the per-message sanity limits with their sources
+(``limits.py``), the time and session checks and the peer's liveness (``sessions.py``); this
+module holds the pipeline, the profiles and the counters.
+
+A bounded cost per hostile datagram.  A genuine datagram holds exactly one MAVLink 2 frame of at
+most MAX_FRAME_BYTES (280) bytes.  With ``datagram=True`` (UDP) the guard first reads only the
+datagram's length and header bytes, and drops without decoding anything (``unread`` drops):
+  0. oversized (longer than 280 bytes); garbage (no frame marker in the first byte);
+     multiple_frames (the header's length ends before the datagram does); truncated (it ends
+     after); mavlink1 (a v1 marker); unknown_msgid; unsigned (signing on, the header's signed
+     flag clear); wrong_sender (the header's system/component ids are not in the allow-list);
+     unexpected_type (a message id this process does not take).
+Only then does pymavlink parse the one frame and check its CRC and signature.  So a flood of
+64 KB datagrams, or of small frames from a stranger, costs a length test and a few byte reads
+each, and is counted: ``dropped_bytes`` and ``drop_time_s`` (the time feed spent on datagrams that
+were dropped) are in the summary.  With ``datagram=False`` (TCP) bytes are a stream and are parsed
+frame by frame, and each message is checked from step 1 on.
+
 ``feed(data, now_s, datagram=True)`` parses with a pymavlink ``MAVLink`` parser (robust_parsing,
 MAVLink 2 ``common`` dialect, signing set up as the process's own, see ``mavdob/link/signing.py``).
 Every message parsed then goes through ``check(msg, now_s) -> bool``.  False means the message
-is dropped, counted under exactly one reason, and ``last_reason`` says which.  With
-``datagram=True`` (UDP) bytes left over at the end of a datagram are a truncated frame: they are
-dropped and the parser starts clean on the next datagram.  With ``datagram=False`` (TCP) they wait
-for the rest of the stream.  Neither method raises.  An unexpected exception inside the guard is
-counted as ``guard_error`` (a fuzzer should find none) and the data is dropped.
+is dropped, counted under exactly one reason, and ``last_reason`` says which.  Neither method
+raises.  An unexpected exception inside the guard is counted as ``guard_error`` (a fuzzer should
+find none) and the data is dropped.
 
-Checks, in this order (the first that fails names the reason):
+Checks of a parsed message, in this order (the first that fails names the reason):
   1. framing (pymavlink's BAD_DATA, classified from its reason): garbage, bad_framing, bad_crc,
      truncated; signing (when a key is set): unsigned, bad_signature, replayed_signature;
-  2. unknown_msgid (a message id the common dialect does not define); mavlink1 (a v1 frame: both
-     ends speak MAVLink 2); unsigned (signing on and the message not signed, for messages given
-     to ``check`` directly);
+  2. unknown_msgid; mavlink1; unsigned (for messages given to ``check`` directly);
   3. wrong_sender: the (system id, component id) is not in the allow-list;
   4. unexpected_type: not a message this process takes from its peer (the profile's list).  So
      FILE_TRANSFER_PROTOCOL, LOG_REQUEST_*, PARAM_*, MISSION_* ... never reach a handler, and no
      handler of ours opens a file;
   5. refused_command: a COMMAND_LONG other than MAV_CMD_SET_MESSAGE_INTERVAL, or one for a
      message id the simulator does not stream;
-  6. not_finite (NaN or Inf in a field), absurd_value (outside the physical limits below);
-  7. time: time_backwards, time_jump (more than MAX_TIME_JUMP_US ahead: such a message would make
-     every later one look old), unexpected_reply (an HIL_ACTUATOR_CONTROLS answering a sensor
-     sample that was never sent).
+  6. not_finite, absurd_value (``limits.py``);
+  7. time (``sessions.py``): time_backwards, time_jump, unexpected_reply (an HIL_ACTUATOR_CONTROLS
+     answering a sensor sample that was never sent).
 
-Accepted, but counted under ``notes``:
-  * time_repeated: an HIL_SENSOR whose time_usec equals the newest one.  It is a re-sent sample
-    (lockstep loss recovery) or a duplicate from the link.  The controller answers it again with
-    the answer it already gave and does not fly it again.
-  * new_session: the peer restarted.  A sensor time stamp that goes back to at most
-    SESSION_START_WINDOW_US (1 s), after at least ``session_gap_s`` (0.5 s) with no time-stamped
-    message from that peer, starts a new session: the time checks start again from it, and
-    ``is_session_start(msg)`` tells the process to reset (the controller makes a fresh core).
-    A time going back in any other case is time_backwards.  A live simulator never goes quiet
-    for 0.5 s: in lockstep it re-sends every --resend-interval (0.2 s), and in real time it
-    sends every period.  A restarted one takes seconds to start.
-  * The peer: up / lost / back.  Any accepted message is a sign of life, HEARTBEAT included.
-    ``tick(now_s)`` declares the peer lost after ``peer_lost_s`` (2 s) of silence, and the next
-    accepted message brings it back.  Both are logged and counted.
+Accepted, but counted under ``notes``: time_repeated, new_session, time_resync (``sessions.py``).
+The peer: up / lost / back (``sessions.PeerWatch``): ``tick(now_s)`` declares it lost after
+``peer_lost_s`` (2 s) of silence, and the next accepted message brings it back.
 
 Signing and pymavlink.  pymavlink's ``check_signature`` stores a stream's new timestamp *before*
 it compares the signature.  A forged packet with a far-future timestamp would then make every
@@ -62,104 +64,34 @@ It also uses the state pymavlink leaves behind to tell a replayed or stale times
 from __future__ import annotations
 
 import dataclasses
-import math
 import sys
+import time
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
 from mavdob.link import codec
 from mavdob.link.identity import DEFAULT_CONTROLLER_ALLOW, DEFAULT_SIMULATOR_ALLOW, AllowList  # noqa: F401
+from mavdob.link.limits import VALIDATORS
+from mavdob.link.reasons import *  # noqa: F401,F403  (the reason names are part of this module's interface)
+from mavdob.link.reasons import (
+    BAD_CRC, BAD_FRAMING, BAD_SIGNATURE, DROP_REASONS, GARBAGE, GUARD_ERROR, MAVLINK1, MULTIPLE_FRAMES, NOTES,
+    OVERSIZED, REPLAYED_SIGNATURE, TRUNCATED, UNEXPECTED_TYPE, UNKNOWN_MSGID, UNSIGNED, WRONG_ADDRESS, WRONG_SENDER,
+)
+from mavdob.link.sessions import (  # noqa: F401  (part of this module's interface)
+    MAX_TIME_JUMP_US, PEER_LOST_S, SENSOR_TIME_FIELDS, SESSION_GAP_S, SESSION_START_WINDOW_US, PeerStatus, PeerWatch,
+    TimeChecks,
+)
+
 D = codec.DIALECT
-
-# --------------------------------------------------------------------------------------------
-# Drop reasons (a datagram or message dropped is counted under exactly one)
-
-GARBAGE = "garbage"
-BAD_FRAMING = "bad_framing"
-TRUNCATED = "truncated"
-BAD_CRC = "bad_crc"
-UNKNOWN_MSGID = "unknown_msgid"
-MAVLINK1 = "mavlink1"
-UNSIGNED = "unsigned"
-BAD_SIGNATURE = "bad_signature"
-REPLAYED_SIGNATURE = "replayed_signature"
-WRONG_ADDRESS = "wrong_address"
-WRONG_SENDER = "wrong_sender"
-UNEXPECTED_TYPE = "unexpected_type"
-REFUSED_COMMAND = "refused_command"
-NOT_FINITE = "not_finite"
-ABSURD_VALUE = "absurd_value"
-TIME_BACKWARDS = "time_backwards"
-TIME_JUMP = "time_jump"
-UNEXPECTED_REPLY = "unexpected_reply"
-GUARD_ERROR = "guard_error"
-
-REASONS: dict[str, str] = {
-    GARBAGE: "bytes that do not start a MAVLink frame (pymavlink 'Bad prefix')",
-    BAD_FRAMING: "a frame whose header, flags, length or payload cannot be decoded",
-    TRUNCATED: "a datagram that ends inside a frame",
-    BAD_CRC: "a complete frame whose CRC does not match",
-    UNKNOWN_MSGID: "a message id the MAVLink 2 common dialect does not define",
-    MAVLINK1: "a MAVLink 1 frame: both processes speak MAVLink 2 only",
-    UNSIGNED: "signing is on and the message is not signed",
-    BAD_SIGNATURE: "signed with another key, or the signature is damaged",
-    REPLAYED_SIGNATURE: "a signing timestamp not above the stream's last one (a replay), or a new stream more than 1 min behind",
-    WRONG_ADDRESS: "udpout: a datagram from an address other than the peer's",
-    WRONG_SENDER: "the system/component id is not in the allow-list",
-    UNEXPECTED_TYPE: "a message type this process does not take from its peer",
-    REFUSED_COMMAND: "a COMMAND_LONG this process does not honour",
-    NOT_FINITE: "NaN or Inf in a field",
-    ABSURD_VALUE: "a field outside its physical limits (see the *_MAX constants)",
-    TIME_BACKWARDS: "a sensor time stamp older than the newest one from the same sender",
-    TIME_JUMP: "a sensor time stamp more than MAX_TIME_JUMP_US ahead of the newest one",
-    UNEXPECTED_REPLY: "an actuator reply for a sensor sample that was never sent",
-    GUARD_ERROR: "an exception inside the guard (a bug: should stay 0)",
-}
-DROP_REASONS = tuple(REASONS)
-
-# Accepted, and counted
-TIME_REPEATED = "time_repeated"
-NEW_SESSION = "new_session"
-NOTES: dict[str, str] = {
-    TIME_REPEATED: "an HIL_SENSOR with the newest time_usec again: answered again, not flown again",
-    NEW_SESSION: "the peer restarted: its sensor time went back to the start after a silence",
-}
-
-# --------------------------------------------------------------------------------------------
-# Physical limits (inclusive).  Anything beyond is absurd_value.
-
-G = codec.STANDARD_GRAVITY_M_S2
-ACCEL_MAX_M_S2 = 16.0 * G  # per axis: +-16 g, the largest full-scale range of the MPU-6000 / ICM-20689 class of flight-controller IMUs
-GYRO_MAX_RAD_S = 35.0  # per axis: +-2000 deg/s = 34.9 rad/s, the largest full-scale range of the same IMUs
-MAG_MAX_GAUSS = 16.0  # per axis: +-16 gauss, the LIS3MDL's largest range; Earth's field is below 0.7 gauss
-PRESSURE_MIN_HPA, PRESSURE_MAX_HPA = 300.0, 1100.0  # the BMP280 barometer's operating range (MS5611: 10-1200)
-DIFF_PRESSURE_MAX_HPA = 100.0  # dynamic pressure at about 130 m/s; an MS4525DO airspeed sensor reads +-69 hPa
-PRESSURE_ALT_MIN_M, PRESSURE_ALT_MAX_M = -1000.0, 10000.0  # ISA altitudes of 1100 hPa (-700 m) and 300 hPa (9160 m), with a margin
-TEMPERATURE_MIN_C, TEMPERATURE_MAX_C = -40.0, 85.0  # the operating range of MEMS barometers and IMUs
-POSITION_MAX_M = 1.0e5  # per axis, local NED: 100 km; float32 still resolves 8 mm there
-VELOCITY_MAX_M_S = 150.0  # per axis: above the quadrotor speed record (about 133 m/s, 480 km/h)
-ANGLE_TOLERANCE_RAD = 1.0e-3  # float32 rounding of pi, with a margin
-QUATERNION_NORM_TOLERANCE = 0.1  # |q| in [0.9, 1.1]: a unit quaternion sent as float32 is within 1e-6 of 1
-LAT_MAX_DEGE7, LON_MAX_DEGE7 = 90 * 10**7, 180 * 10**7  # the definition of latitude and longitude
-GEO_ALT_MIN_M, GEO_ALT_MAX_M = -1000.0, 1.0e5  # MSL: below the Dead Sea shore (-430 m); above any multicopter ceiling
-CONTROL_MAX = 1.0 + 1e-6  # HIL_ACTUATOR_CONTROLS.controls: -1 .. 1 (common.xml)
-SET_INTERVAL_MAX_US = 1.0e8  # MAV_CMD_SET_MESSAGE_INTERVAL: -1 (off), 0 (default), up to 100 s
-
-# Time
-MAX_TIME_JUMP_US = 60_000_000  # 60 s: far more than any pause of a live link
-SESSION_START_WINDOW_US = 1_000_000  # a new session's first sensor time stamps are in its first second
-SESSION_GAP_S = 0.5  # ...and come after this much silence (wall clock) from that peer
-PEER_LOST_S = 2.0  # no accepted message for this long (wall clock): the peer is lost (2 missed 1 Hz HEARTBEATs)
 LOG_FIRST = 3  # drops of each reason logged in full; later ones are only counted
 
-# Sensor time stamps the controller checks: message type -> (field, factor to µs)
-SENSOR_TIME_FIELDS: dict[str, tuple[str, int]] = {
-    "HIL_SENSOR": ("time_usec", 1),
-    "HIL_STATE_QUATERNION": ("time_usec", 1),
-    "HIL_GPS": ("time_usec", 1),
-    "ATTITUDE": ("time_boot_ms", 1000),
-    "LOCAL_POSITION_NED": ("time_boot_ms", 1000),
-}
+# MAVLink 2 frame layout (mavlink.io/en/guide/serialization.html): magic, len, incompat flags,
+# compat flags, seq, sysid, compid, msgid (3 bytes, little-endian), payload, CRC (2), signature (13)
+V2_MAGIC, V1_MAGIC = 0xFD, 0xFE
+V2_HEADER_BYTES, CRC_BYTES, SIGNATURE_BYTES = 10, 2, 13
+V1_HEADER_BYTES = 6
+MAX_FRAME_BYTES = V2_HEADER_BYTES + 255 + CRC_BYTES + SIGNATURE_BYTES  # 280: the longest MAVLink 2 frame
+KNOWN_MSGIDS = frozenset(D.mavlink_map)
 
 
 # --------------------------------------------------------------------------------------------
@@ -174,7 +106,12 @@ class Profile:
     commands: COMMAND_LONG commands honoured (others: refused_command);
     interval_msgids: MAV_CMD_SET_MESSAGE_INTERVAL's param1 values honoured (others: refused_command);
     sensor_times: whether sensor time stamps are checked (SENSOR_TIME_FIELDS);
-    replies: whether HIL_ACTUATOR_CONTROLS must answer a sample that was sent (``reply_expected``).
+    replies: whether HIL_ACTUATOR_CONTROLS must answer a sample that was sent (``reply_expected``);
+    answer_to: a listening (udpin:) end sends to the address its last accepted message of one of
+        these types came from (before any, to the first accepted sender).  The controller answers
+        where the accepted HIL_SENSOR came from, so an accepted HEARTBEAT or COMMAND_ACK from
+        elsewhere does not redirect its answers; the simulator follows its controller's answers
+        and HEARTBEATs (a restarted controller on a new port says HEARTBEAT first).
     """
 
     name: str
@@ -183,12 +120,14 @@ class Profile:
     interval_msgids: frozenset = frozenset()
     sensor_times: bool = False
     replies: bool = False
+    answer_to: frozenset = frozenset()
 
 
 CONTROLLER = Profile(
     "controller",
     frozenset({"HIL_SENSOR", "ATTITUDE", "LOCAL_POSITION_NED", "HIL_STATE_QUATERNION", "HIL_GPS", "HEARTBEAT", "COMMAND_ACK"}),
     sensor_times=True,
+    answer_to=frozenset({"HIL_SENSOR"}),
 )
 """The controller takes sensors, state, HEARTBEAT and COMMAND_ACK from its simulator or autopilot."""
 
@@ -201,6 +140,7 @@ SIMULATOR = Profile(
         D.MAVLINK_MSG_ID_HIL_STATE_QUATERNION, D.MAVLINK_MSG_ID_ATTITUDE, D.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
     }),
     replies=True,
+    answer_to=frozenset({"HIL_ACTUATOR_CONTROLS", "HEARTBEAT"}),
 )
 """The simulator takes actuator commands, HEARTBEAT and SET_MESSAGE_INTERVAL from its controller."""
 
@@ -214,6 +154,10 @@ class GuardCounters:
     datagrams: int = 0  # datagrams (UDP) or chunks (TCP) fed
     bytes: int = 0
     accepted: int = 0  # messages let through
+    decoded: int = 0  # datagrams (UDP) handed to pymavlink's parser: the others were dropped unread
+    unread_drops: int = 0  # datagrams dropped from their length and header bytes alone
+    dropped_bytes: int = 0  # bytes of the datagrams (chunks) from which nothing was accepted
+    drop_time_s: float = 0.0  # time feed spent on those datagrams (perf_counter)
     dropped: dict = field(default_factory=lambda: {r: 0 for r in DROP_REASONS})
     notes: dict = field(default_factory=lambda: {n: 0 for n in NOTES})
 
@@ -222,36 +166,8 @@ class GuardCounters:
         return sum(self.dropped.values())
 
 
-@dataclass
-class PeerStatus:
-    """The peer as the guard sees it: state waiting (never heard) / up / lost."""
-
-    state: str = "waiting"
-    ids: tuple | None = None  # (system, component) of the last accepted message
-    first_seen_s: float | None = None
-    last_seen_s: float | None = None
-    last_heartbeat_s: float | None = None
-    heartbeats: int = 0
-    lost: int = 0  # times declared lost
-    back: int = 0  # times heard again after being lost
-    sessions: int = 0  # 1 once heard, +1 per new_session
-    longest_silence_s: float = 0.0  # longest gap between two accepted messages
-
-
 # --------------------------------------------------------------------------------------------
 # The guard
-
-
-def _finite(*values) -> bool:
-    isfinite = math.isfinite
-    for v in values:
-        if not isfinite(v):
-            return False
-    return True
-
-
-def _max_abs(*values) -> float:
-    return max(abs(v) for v in values)
 
 
 class InboundGuard:
@@ -264,7 +180,7 @@ class InboundGuard:
         stream state; or signing_key: a 32-byte key for a stand-alone guard (a fuzzer's).  If
         neither is given, signing is off and signatures are not checked.
     reply_expected: SIMULATOR profile: ``f(time_usec) -> bool``, whether that sample was sent.
-    peer_lost_s, session_gap_s: see PEER_LOST_S, SESSION_GAP_S.
+    peer_lost_s, session_gap_s: see sessions.PEER_LOST_S, sessions.SESSION_GAP_S.
     log: one line of text per event (default: stderr).
     """
 
@@ -283,17 +199,16 @@ class InboundGuard:
         self.profile = profile
         self.allow = allow
         self.reply_expected = reply_expected
-        self.peer_lost_s = peer_lost_s
-        self.session_gap_s = session_gap_s
         self.log = log or (lambda text: print(text, file=sys.stderr))
         self.counters = GuardCounters()
         self.peer = PeerStatus()
+        self.times = TimeChecks(self.counters.notes, self.peer, lambda text: self.log(text), session_gap_s)
+        self.watch = PeerWatch(self.peer, lambda text: self.log(text), peer_lost_s)
         self.last_reason: str | None = None
         self.on_drop: Callable[[str, Any, str], None] | None = None  # called as on_drop(reason, msg or None, detail)
-        self._times: dict[tuple, int] = {}  # (sys, comp, type) -> newest sensor time stamp (µs)
-        self._last_timed_s: dict[tuple, float] = {}  # (sys, comp) -> wall time of its last accepted time-stamped message
-        self._session_starts: set[int] = set()  # id() of messages that started a new session (until asked)
+        self._type_ids = frozenset(getattr(D, f"MAVLINK_MSG_ID_{name}") for name in profile.accepted_types)
         self._sig_event: str | None = None
+        self._drops = 0  # drops so far (all reasons): feed tells from it whether a datagram was dropped
         self.parser = D.MAVLink(None, srcSystem=0, srcComponent=0)
         self.parser.robust_parsing = True
         if signing is not None and signing_key is not None:
@@ -307,6 +222,14 @@ class InboundGuard:
         self.signing_enabled = self.parser.signing.secret_key is not None
         if self.signing_enabled:
             self._audit_signatures()
+
+    @property
+    def peer_lost_s(self) -> float:
+        return self.watch.peer_lost_s
+
+    @property
+    def session_gap_s(self) -> float:
+        return self.times.session_gap_s
 
     @classmethod
     def for_connection(cls, profile: Profile, conn: Any, allow: AllowList, **kwargs) -> "InboundGuard":
@@ -340,29 +263,80 @@ class InboundGuard:
     def feed(self, data: bytes, now_s: float, datagram: bool = True) -> list:
         """Parse ``data`` (one UDP datagram, or a chunk of a TCP stream) and return the accepted
         messages in order.  Never raises."""
+        t0 = time.perf_counter()
         c = self.counters
         c.datagrams += 1
         c.bytes += len(data)
-        out = []
-        parser = self.parser
+        drops = self._drops
+        out: list = []
         try:
-            self._sig_event = None
-            limit = len(data) + parser.buf_len() + 2  # each parse consumes a frame or at least one byte
-            m = parser.parse_char(data)
-            for _ in range(limit):
-                if m is None:
-                    break
-                if m.get_type() == "BAD_DATA":
-                    self._drop(self._bad_data_reason(m), m, str(getattr(m, "reason", "")))
-                elif self.check(m, now_s):
-                    out.append(m)
-                self._sig_event = None
-                m = parser.parse_char(b"")
-            if datagram and parser.buf_len() > 0:
-                self._drop(TRUNCATED, None, f"{parser.buf_len()} byte(s) of an incomplete frame at the end of a datagram")
-                self._reset_parser()
+            reason = self._unread_reason(data) if datagram else None
+            if reason is not None:
+                c.unread_drops += 1
+                self._drop(reason, None, raw=data)
+            else:
+                c.decoded += datagram
+                out = self._parse(data, now_s, datagram)
         except Exception as exc:  # the guard must never take the process down
             self._drop(GUARD_ERROR, None, f"{type(exc).__name__}: {exc}")
+            self._reset_parser()
+        if self._drops != drops and not out:
+            c.dropped_bytes += len(data)
+            c.drop_time_s += time.perf_counter() - t0
+        return out
+
+    def _unread_reason(self, data: bytes) -> str | None:
+        """The drop reason a datagram's length and header bytes give, or None: decode it.
+        Reads at most 10 bytes of the datagram (see the module docstring, step 0)."""
+        n = len(data)
+        if n > MAX_FRAME_BYTES:
+            return OVERSIZED
+        if n == 0:
+            return None
+        magic = data[0]
+        if magic == V2_MAGIC:
+            if n < V2_HEADER_BYTES:
+                return TRUNCATED
+            flags = data[2]
+            frame = V2_HEADER_BYTES + data[1] + CRC_BYTES + (SIGNATURE_BYTES if flags & D.MAVLINK_IFLAG_SIGNED else 0)
+            if n > frame:
+                return MULTIPLE_FRAMES
+            if n < frame:
+                return TRUNCATED
+            msgid = data[7] | data[8] << 8 | data[9] << 16
+            if msgid not in KNOWN_MSGIDS:
+                return UNKNOWN_MSGID
+            if self.signing_enabled and not flags & D.MAVLINK_IFLAG_SIGNED:
+                return UNSIGNED
+            if (data[5], data[6]) not in self.allow:
+                return WRONG_SENDER
+            if msgid not in self._type_ids:
+                return UNEXPECTED_TYPE
+            return None
+        if magic == V1_MAGIC:
+            if n < V1_HEADER_BYTES:
+                return TRUNCATED
+            frame = V1_HEADER_BYTES + data[1] + CRC_BYTES
+            return MULTIPLE_FRAMES if n > frame else TRUNCATED if n < frame else MAVLINK1
+        return GARBAGE
+
+    def _parse(self, data: bytes, now_s: float, datagram: bool) -> list:
+        out = []
+        parser = self.parser
+        self._sig_event = None
+        limit = len(data) + parser.buf_len() + 2  # each parse consumes a frame or at least one byte
+        m = parser.parse_char(data)
+        for _ in range(limit):
+            if m is None:
+                break
+            if m.get_type() == "BAD_DATA":
+                self._drop(self._bad_data_reason(m), m, str(getattr(m, "reason", "")))
+            elif self.check(m, now_s):
+                out.append(m)
+            self._sig_event = None
+            m = parser.parse_char(b"")
+        if datagram and parser.buf_len() > 0:
+            self._drop(TRUNCATED, None, f"{parser.buf_len()} byte(s) of an incomplete frame at the end of a datagram")
             self._reset_parser()
         return out
 
@@ -402,7 +376,7 @@ class InboundGuard:
             return False
         self.last_reason = None
         self.counters.accepted += 1
-        self._seen(msg, now_s)
+        self.watch.seen(msg, now_s)
         return True
 
     def drop(self, reason: str, detail: str = "", msg: Any = None) -> bool:
@@ -413,13 +387,13 @@ class InboundGuard:
         self._drop(reason, msg, detail)
         return False
 
-    def _drop(self, reason: str, msg: Any, detail: str = "") -> None:
+    def _drop(self, reason: str, msg: Any, detail: str = "", raw: bytes | None = None) -> None:
         c = self.counters
-        c.dropped[reason] = c.dropped.get(reason, 0) + 1
+        self._drops += 1
+        n = c.dropped[reason] = c.dropped.get(reason, 0) + 1
         self.last_reason = reason
-        n = c.dropped[reason]
         if n <= LOG_FIRST:
-            what = detail or _describe(msg)
+            what = detail or (_describe_raw(raw) if raw is not None else _describe(msg))
             more = " (further drops of this kind are only counted)" if n == LOG_FIRST else ""
             self.log(f"dropped ({reason}): {what}{more}")
         if self.on_drop is not None:
@@ -435,7 +409,7 @@ class InboundGuard:
         if msg.get_msgId() < 0 or kind.startswith("UNKNOWN"):
             return UNKNOWN_MSGID
         buf = msg.get_msgbuf()
-        if buf and buf[0] == 0xFE:
+        if buf and buf[0] == V1_MAGIC:
             return MAVLINK1
         if self.signing_enabled and not msg.get_signed():
             return UNSIGNED
@@ -444,7 +418,7 @@ class InboundGuard:
             return WRONG_SENDER
         if kind not in self.profile.accepted_types:
             return UNEXPECTED_TYPE
-        validate = _VALIDATORS.get(kind)
+        validate = VALIDATORS.get(kind)
         if validate is not None:
             reason = validate(self, msg)
             if reason is not None:
@@ -452,79 +426,19 @@ class InboundGuard:
         if self.profile.sensor_times:
             spec = SENSOR_TIME_FIELDS.get(kind)
             if spec is not None:
-                return self._check_time(msg, ids, kind, int(getattr(msg, spec[0])) * spec[1], now_s)
+                return self.times.check(msg, ids, kind, int(getattr(msg, spec[0])) * spec[1], now_s)
         return None
-
-    def _check_time(self, msg, ids, kind: str, t_us: int, now_s: float) -> str | None:
-        key = (ids[0], ids[1], kind)
-        last = self._times.get(key)
-        if last is not None:
-            if t_us < last:
-                quiet = now_s - self._last_timed_s.get(ids, now_s)
-                if t_us <= SESSION_START_WINDOW_US and quiet >= self.session_gap_s:
-                    self._new_session(msg, ids, kind, last, t_us, quiet)
-                else:
-                    return TIME_BACKWARDS
-            elif t_us == last:
-                if kind == "HIL_SENSOR":
-                    self.counters.notes[TIME_REPEATED] += 1
-            elif t_us - last > MAX_TIME_JUMP_US:
-                return TIME_JUMP
-        self._times[key] = t_us
-        self._last_timed_s[ids] = now_s
-        return None
-
-    def _new_session(self, msg, ids, kind, last_us, t_us, quiet_s) -> None:
-        for key in [k for k in self._times if k[:2] == ids]:
-            del self._times[key]
-        self.counters.notes[NEW_SESSION] += 1
-        self.peer.sessions += 1
-        self._session_starts.add(id(msg))
-        self.log(
-            f"peer {ids[0]}:{ids[1]} started a new session: {kind} time went back from {last_us} µs to {t_us} µs "
-            f"after {quiet_s:.1f} s of silence"
-        )
 
     def is_session_start(self, msg: Any) -> bool:
-        """Whether ``msg`` (accepted) started a new session of its sender: the process should reset
-        what it holds from the previous session before handling it.  Answers once per message."""
-        if not self._session_starts:
-            return False
-        try:
-            self._session_starts.remove(id(msg))
-            return True
-        except KeyError:
-            return False
+        """Whether ``msg`` (accepted) started a new session of its sender, or took its stream back
+        after a forged time stamp (``sessions.py``): the process should reset what it holds from
+        before handling it.  Answers once per message."""
+        return self.times.is_session_start(msg)
 
     # -- the peer ----------------------------------------------------------------------------------
-    def _seen(self, msg: Any, now_s: float) -> None:
-        p = self.peer
-        ids = (msg.get_srcSystem(), msg.get_srcComponent())
-        if p.state == "waiting":
-            p.first_seen_s = now_s
-            p.sessions = max(p.sessions, 1)
-            self.log(f"peer {ids[0]}:{ids[1]} heard")
-        elif p.state == "lost":
-            p.back += 1
-            self.log(f"peer {ids[0]}:{ids[1]} back after {now_s - p.last_seen_s:.1f} s of silence")
-        if p.last_seen_s is not None:
-            p.longest_silence_s = max(p.longest_silence_s, now_s - p.last_seen_s)
-        p.state = "up"
-        p.ids = ids
-        p.last_seen_s = now_s
-        if msg.get_type() == "HEARTBEAT":
-            p.heartbeats += 1
-            p.last_heartbeat_s = now_s
-
     def tick(self, now_s: float) -> None:
         """Wall-clock duties: declare the peer lost after ``peer_lost_s`` without an accepted message."""
-        p = self.peer
-        if p.state == "up" and now_s - p.last_seen_s >= self.peer_lost_s:
-            p.state = "lost"
-            p.lost += 1
-            hb = "never" if p.last_heartbeat_s is None else f"{now_s - p.last_heartbeat_s:.1f} s ago"
-            self.log(f"peer {p.ids[0]}:{p.ids[1]} lost: nothing accepted for {now_s - p.last_seen_s:.1f} s "
-                     f"(last HEARTBEAT {hb})")
+        self.watch.tick(now_s)
 
     def silence_s(self, now_s: float) -> float | None:
         """Seconds since the last accepted message (None: never heard)."""
@@ -532,12 +446,14 @@ class InboundGuard:
 
     # -- reports -----------------------------------------------------------------------------------
     def status_text(self) -> str:
-        """One line: accepted, drops by reason (non-zero ones), the peer's state."""
+        """One line: accepted, drops by reason (non-zero ones), their cost, the peer's state."""
         c, p = self.counters, self.peer
         drops = ", ".join(f"{r} {n}" for r, n in c.dropped.items() if n)
         notes = ", ".join(f"{r} {n}" for r, n in c.notes.items() if n)
         who = "" if p.ids is None else f" {p.ids[0]}:{p.ids[1]}"
         text = f"link: {c.accepted} accepted, {c.dropped_total} dropped" + (f" ({drops})" if drops else "")
+        if c.dropped_bytes:
+            text += f", {c.dropped_bytes / 1e6:.1f} MB in {c.drop_time_s * 1e3:.0f} ms"
         if notes:
             text += f"; {notes}"
         return text + f"; peer{who} {p.state}"
@@ -562,6 +478,14 @@ class InboundGuard:
             "dropped_total": c.dropped_total,
             "dropped": dict(c.dropped),
             "notes": dict(c.notes),
+            "drop_cost": {
+                "decoded": c.decoded,
+                "unread_drops": c.unread_drops,
+                "dropped_bytes": c.dropped_bytes,
+                "drop_time_s": c.drop_time_s,
+                "us_per_dropped_datagram": (1e6 * c.drop_time_s / max(1, c.unread_drops + c.decoded - c.accepted)
+                                            if c.dropped_bytes else 0.0),
+            },
             "peer": self._peer_summary(),
             "signing": {
                 "enabled": self.signing_enabled,
@@ -583,118 +507,12 @@ def _describe(msg: Any) -> str:
         return f"{kind} from {msg.get_srcSystem()}:{msg.get_srcComponent()}"
     except Exception:
         return repr(msg)[:80]
-
-
-# --------------------------------------------------------------------------------------------
-# Field validators: message -> reason or None
-
-
-def _v_hil_sensor(g: InboundGuard, m) -> str | None:
-    acc = (m.xacc, m.yacc, m.zacc)
-    gyro = (m.xgyro, m.ygyro, m.zgyro)
-    mag = (m.xmag, m.ymag, m.zmag)
-    if not _finite(*acc, *gyro, *mag, m.abs_pressure, m.diff_pressure, m.pressure_alt, m.temperature):
-        return NOT_FINITE
-    if m.time_usec <= 0:  # 0 is MAVLink's "no time stamp": a sample needs one to be answered
-        return ABSURD_VALUE
-    if _max_abs(*acc) > ACCEL_MAX_M_S2 or _max_abs(*gyro) > GYRO_MAX_RAD_S:
-        return ABSURD_VALUE
-    bits = m.fields_updated
-    if bits & codec.HIL_SENSOR_MAG and _max_abs(*mag) > MAG_MAX_GAUSS:
-        return ABSURD_VALUE
-    if bits & D.HIL_SENSOR_UPDATED_ABS_PRESSURE and not PRESSURE_MIN_HPA <= m.abs_pressure <= PRESSURE_MAX_HPA:
-        return ABSURD_VALUE
-    if bits & D.HIL_SENSOR_UPDATED_DIFF_PRESSURE and abs(m.diff_pressure) > DIFF_PRESSURE_MAX_HPA:
-        return ABSURD_VALUE
-    if bits & D.HIL_SENSOR_UPDATED_PRESSURE_ALT and not PRESSURE_ALT_MIN_M <= m.pressure_alt <= PRESSURE_ALT_MAX_M:
-        return ABSURD_VALUE
-    if bits & D.HIL_SENSOR_UPDATED_TEMPERATURE and not TEMPERATURE_MIN_C <= m.temperature <= TEMPERATURE_MAX_C:
-        return ABSURD_VALUE
-    return None
-
-
-def _v_attitude(g: InboundGuard, m) -> str | None:
-    if not _finite(m.roll, m.pitch, m.yaw, m.rollspeed, m.pitchspeed, m.yawspeed):
-        return NOT_FINITE
-    tol = ANGLE_TOLERANCE_RAD
-    if abs(m.roll) > math.pi + tol or abs(m.pitch) > math.pi / 2 + tol or abs(m.yaw) > math.pi + tol:
-        return ABSURD_VALUE
-    if _max_abs(m.rollspeed, m.pitchspeed, m.yawspeed) > GYRO_MAX_RAD_S:
-        return ABSURD_VALUE
-    return None
-
-
-def _v_local_position(g: InboundGuard, m) -> str | None:
-    if not _finite(m.x, m.y, m.z, m.vx, m.vy, m.vz):
-        return NOT_FINITE
-    if _max_abs(m.x, m.y, m.z) > POSITION_MAX_M or _max_abs(m.vx, m.vy, m.vz) > VELOCITY_MAX_M_S:
-        return ABSURD_VALUE
-    return None
-
-
-def _geo_ok(lat: int, lon: int, alt_mm: int) -> bool:
-    return abs(lat) <= LAT_MAX_DEGE7 and abs(lon) <= LON_MAX_DEGE7 and GEO_ALT_MIN_M <= alt_mm * 1e-3 <= GEO_ALT_MAX_M
-
-
-def _v_hil_state(g: InboundGuard, m) -> str | None:
-    q = m.attitude_quaternion
-    if not _finite(*q, m.rollspeed, m.pitchspeed, m.yawspeed):
-        return NOT_FINITE
-    norm = math.sqrt(sum(c * c for c in q))
-    if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
-        return ABSURD_VALUE
-    if _max_abs(m.rollspeed, m.pitchspeed, m.yawspeed) > GYRO_MAX_RAD_S or not _geo_ok(m.lat, m.lon, m.alt):
-        return ABSURD_VALUE
-    v_max = VELOCITY_MAX_M_S * 100.0
-    if _max_abs(m.vx, m.vy, m.vz) > v_max or max(m.ind_airspeed, m.true_airspeed) > v_max:
-        return ABSURD_VALUE
-    if _max_abs(m.xacc, m.yacc, m.zacc) > 16000:  # mG: the 16 g of ACCEL_MAX_M_S2
-        return ABSURD_VALUE
-    return None
-
-
-def _v_hil_gps(g: InboundGuard, m) -> str | None:
-    v_max = VELOCITY_MAX_M_S * 100.0
-    if not _geo_ok(m.lat, m.lon, m.alt) or _max_abs(m.vn, m.ve, m.vd) > v_max:
-        return ABSURD_VALUE
-    if m.vel != 65535 and m.vel > v_max:  # UINT16_MAX: unknown
-        return ABSURD_VALUE
-    return None
-
-
-def _v_actuators(g: InboundGuard, m) -> str | None:
-    controls = m.controls
-    if not _finite(*controls):
-        return NOT_FINITE
-    if _max_abs(*controls) > CONTROL_MAX:
-        return ABSURD_VALUE
-    if g.profile.replies and g.reply_expected is not None and not g.reply_expected(int(m.time_usec)):
-        return UNEXPECTED_REPLY
-    return None
-
-
-def _v_command_long(g: InboundGuard, m) -> str | None:
-    if m.command not in g.profile.commands:
-        return REFUSED_COMMAND
-    if m.command == D.MAV_CMD_SET_MESSAGE_INTERVAL:
-        if not _finite(m.param1, m.param2):
-            return NOT_FINITE
-        if m.param1 != int(m.param1) or int(m.param1) not in g.profile.interval_msgids:
-            return REFUSED_COMMAND
-        if not -1.0 <= m.param2 <= SET_INTERVAL_MAX_US:
-            return ABSURD_VALUE
-    return None
-
-
-_VALIDATORS: dict[str, Callable[[InboundGuard, Any], str | None]] = {
-    "HIL_SENSOR": _v_hil_sensor,
-    "ATTITUDE": _v_attitude,
-    "LOCAL_POSITION_NED": _v_local_position,
-    "HIL_STATE_QUATERNION": _v_hil_state,
-    "HIL_GPS": _v_hil_gps,
-    "HIL_ACTUATOR_CONTROLS": _v_actuators,
-    "COMMAND_LONG": _v_command_long,
-}
+def _describe_raw(data: bytes) -> str:
+    """A datagram dropped unread, for the log: its length and what its header says."""
+    if len(data) >= V2_HEADER_BYTES and data[0] == V2_MAGIC:
+        msgid = data[7] | data[8] << 8 | data[9] << 16
+        return f"a {len(data)}-byte datagram, header: msgid {msgid} from {data[5]}:{data[6]}"
+    return f"a {len(data)}-byte datagram starting {data[:4].hex() or '(empty)'}"
 
 
 # --------------------------------------------------------------------------------------------
@@ -721,13 +539,11 @@ class StatusTicker:
             self.next_s = max(self.next_s + self.every_s, now_s)
 
 
-
-
 __all__ = [
     "ABSURD_VALUE", "BAD_CRC", "BAD_FRAMING", "BAD_SIGNATURE", "CONTROLLER", "DEFAULT_CONTROLLER_ALLOW",
-    "DEFAULT_SIMULATOR_ALLOW", "DROP_REASONS", "GARBAGE", "GUARD_ERROR", "MAVLINK1", "NEW_SESSION", "NOTES",
-    "NOT_FINITE", "REASONS", "REFUSED_COMMAND", "REPLAYED_SIGNATURE", "SIMULATOR", "TIME_BACKWARDS", "TIME_JUMP",
-    "TIME_REPEATED", "TRUNCATED", "UNEXPECTED_REPLY", "UNEXPECTED_TYPE", "UNKNOWN_MSGID", "UNSIGNED",
-    "WRONG_ADDRESS", "WRONG_SENDER", "AllowList", "GuardCounters", "InboundGuard", "PeerStatus", "Profile",
-    "StatusTicker",
+    "DEFAULT_SIMULATOR_ALLOW", "DROP_REASONS", "GARBAGE", "GUARD_ERROR", "MAVLINK1", "MAX_FRAME_BYTES",
+    "MULTIPLE_FRAMES", "NEW_SESSION", "NOTES", "NOT_FINITE", "OVERSIZED", "REASONS", "REFUSED_COMMAND",
+    "REPLAYED_SIGNATURE", "SIMULATOR", "TIME_BACKWARDS", "TIME_JUMP", "TIME_REPEATED", "TIME_RESYNC", "TRUNCATED",
+    "UNEXPECTED_REPLY", "UNEXPECTED_TYPE", "UNKNOWN_MSGID", "UNSIGNED", "WRONG_ADDRESS", "WRONG_SENDER", "AllowList",
+    "GuardCounters", "InboundGuard", "PeerStatus", "Profile", "StatusTicker",
 ]
