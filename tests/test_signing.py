@@ -7,14 +7,15 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import socket
 
 import numpy as np
 import pytest
 
 from mavdob.link import guard as G
 from mavdob.link import signing
-from test_guard import (ControllerHarness, Relay, SimHarness, free_udp_port, pack, packer, spawn, stop,
-                        wait_bound)
+from test_guard import (ControllerHarness, Relay, SimHarness, free_udp_port, pack, packer, parse_all, parser, spawn, stop,
+                        wait_bound, wait_until)
 
 KEY = bytes(range(32))
 OTHER_KEY = bytes(range(1, 33))
@@ -229,3 +230,146 @@ def test_signed_flight_between_the_two_processes_survives_a_replay_attack(tmp_pa
     rec = np.load(files["sim.npz"])
     assert np.abs(rec["pos_nwu"] - rec["setpoint_nwu"]).max() < 0.1
     np.testing.assert_array_equal(rec["cmd_t_usec"], rec["t_usec"])  # every step flew its own answer
+
+
+# --------------------------------------------------------------------------------------------
+# Late joiners and restarts (issue 12, items 3 and 4), with the real processes
+
+
+def _key_file(tmp_path):
+    key_file = tmp_path / "link.key"
+    key_file.write_bytes(os.urandom(32))
+    key_file.chmod(0o600)
+    return key_file
+
+
+def _kill_all(*procs):
+    for p in procs:
+        if p is not None and p.poll() is None:
+            p.kill()
+            p.wait(5)
+
+
+def test_wall_clock_signing_signs_at_or_after_the_wall_clock_and_always_increases():
+    """pymavlink signs with signing.timestamp and adds one; ours reads max(that, the wall clock)."""
+    from pymavlink.dialects.v20 import common
+
+    import time
+
+    base = float(int(time.time()) + 3600)  # an hour ahead of the tick counter
+    clock = [base]
+    mav = common.MAVLink(None, srcSystem=1, srcComponent=200)
+    signing.enable_on_parser(mav, KEY, 1, sign_outgoing=True)
+    mav.signing.timestamp -= 120 * signing.TICKS_PER_S  # a stock tick counter, 2 minutes behind
+    mav.signing = signing.WallClockSigning(mav.signing, clock=lambda: clock[0])
+    stamps = []
+    for i in range(5):
+        frame = pack(mav, common.MAVLink_heartbeat_message(2, 0, 0, 0, 4, 3))
+        stamps.append(int.from_bytes(frame[-12:-6], "little"))
+        clock[0] += 0.0 if i < 2 else 1.0
+    wall = signing.wall_ticks(base)
+    assert stamps[:3] == [wall, wall + 1, wall + 2]  # never behind the wall clock, +1 per message
+    assert stamps[3] == wall + signing.TICKS_PER_S and stamps[4] == wall + 2 * signing.TICKS_PER_S
+
+
+def test_a_controller_joining_2_minutes_after_its_simulator_flies(tmp_path, monkeypatch):
+    """The simulator (udpout) sends sample 0 towards a port where no controller listens yet; its
+    signing tick counter starts 120 s behind the wall clock, as stock pymavlink's is after two
+    minutes at 5 000 messages/s (it falls 0.95 s behind every second).  Then the controller starts.
+    Stock, it refuses that stream as more than a minute old, never answers, and the simulator
+    gives up (exit 3); with signing at max(next tick, wall clock) the late controller flies."""
+    key_file = _key_file(tmp_path)
+    port = free_udp_port()
+    files = {k: tmp_path / k for k in ("sim.json", "ctl.json", "sim.log", "ctl.log")}
+    monkeypatch.setenv(signing.START_BEHIND_ENV, "120")  # the simulator only
+    sim = spawn(["-m", "sim_bridge", "--connect", f"udpout:127.0.0.1:{port}", "--scenario", "realistic",
+                 "--duration", "0.5", "--signing-key", str(key_file), "--json", str(files["sim.json"]),
+                 "--start-timeout", "60"], files["sim.log"])
+    monkeypatch.delenv(signing.START_BEHIND_ENV)
+    ctl = None
+    try:
+        wait_until(lambda: "signing on" in files["sim.log"].read_text(), 60, "the simulator signing and sending")
+        ctl = spawn(["-m", "mavdob", "controller", "--connect", f"udpin:127.0.0.1:{port}", "--scenario", "realistic",
+                     "--rate", "1000", "--signing-key", str(key_file), "--json", str(files["ctl.json"]),
+                     "--max-runtime", "90"], files["ctl.log"])
+        sim_rc = sim.wait(timeout=120)
+        ctl_rc = stop(ctl)
+    finally:
+        _kill_all(sim, ctl)
+    assert sim_rc == 0, files["sim.log"].read_text()
+    assert ctl_rc == 0, files["ctl.log"].read_text()
+    s, c = json.loads(files["sim.json"].read_text()), json.loads(files["ctl.json"].read_text())
+    assert s["status"] == "completed" and s["steps"] == 500
+    assert c["link"]["signing"]["good_signatures"] >= 500 * 3
+    # only sample-0 datagrams that reached the port before the controller's signing was set up may be refused
+    assert c["link"]["dropped_total"] == c["link"]["dropped"]["replayed_signature"] <= 10
+
+
+def test_a_replay_of_300_captured_datagrams_into_a_restarted_controller_is_refused(tmp_path):
+    """Fly signed through a relay that captures the simulator's first 300 datagrams; restart the
+    controller (a new process: an empty stream table) and replay those 300 into it.  All 300 are
+    replayed_signature (signed before the process started), while freshly signed samples between
+    the bursts are answered."""
+    from pymavlink.dialects.v20 import common
+
+    key_file = _key_file(tmp_path)
+    key = signing.load_key(key_file)
+    port = free_udp_port()
+    captured: list[bytes] = []
+
+    def hook(direction, data, relay):
+        if direction == "forward" and len(captured) < 300:
+            captured.append(data)
+        return [data]
+
+    relay = Relay(port, hook)
+    files = {k: tmp_path / k for k in ("ctl1.json", "ctl2.json", "sim.log", "ctl1.log", "ctl2.log")}
+    controller = ["-m", "mavdob", "controller", "--connect", f"udpin:127.0.0.1:{port}", "--scenario", "realistic",
+                  "--rate", "1000", "--signing-key", str(key_file), "--max-runtime", "90"]
+    ctl1 = spawn([*controller, "--json", str(files["ctl1.json"])], files["ctl1.log"])
+    sim = ctl2 = None
+    try:
+        wait_bound(port, ctl1, files["ctl1.log"])
+        sim = spawn(["-m", "sim_bridge", "--connect", f"udpout:127.0.0.1:{relay.port}", "--scenario", "realistic",
+                     "--duration", "0.3", "--signing-key", str(key_file), "--reply-timeout", "10"], files["sim.log"])
+        assert sim.wait(timeout=120) == 0, files["sim.log"].read_text()
+        assert stop(ctl1) == 0
+        relay.close()
+        assert len(captured) == 300
+        first = json.loads(files["ctl1.json"].read_text())["link"]
+        assert first["dropped_total"] == 0 and first["accepted"] >= 300  # they were genuine the first time
+
+        ctl2 = spawn([*controller, "--json", str(files["ctl2.json"])], files["ctl2.log"])
+        wait_bound(port, ctl2, files["ctl2.log"])
+        from mavdob.config import load_scenario
+        from sim_bridge.bridge import SimBridge
+
+        bridge = SimBridge(None, load_scenario("realistic"), seed=1)
+        tx = packer(1, 200, key, link_id=signing.SIMULATOR_LINK_ID)  # a restarted simulator, signing afresh
+        tx.signing = signing.WallClockSigning(tx.signing)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as attacker:
+            attacker.bind(("127.0.0.1", 0))
+            attacker.settimeout(60)
+
+            rx = parser(key)
+
+            def fresh_sample_answered(k: int) -> None:
+                attacker.sendto(pack(tx, bridge.sample_messages(k, bridge.sim.measure())[-1]), ("127.0.0.1", port))
+                while True:  # its answer (not the HEARTBEAT beside it): everything sent before it has been read
+                    data, _ = attacker.recvfrom(65535)
+                    if any(m.get_type() == "HIL_ACTUATOR_CONTROLS" and m.time_usec == bridge.time_usec(k)
+                           for m in parse_all(rx, data)):
+                        return
+
+            fresh_sample_answered(0)  # the controller is up and reading
+            for burst in range(6):  # in bursts, within the socket's receive buffer
+                for data in captured[50 * burst:50 * (burst + 1)]:
+                    attacker.sendto(data, ("127.0.0.1", port))
+                fresh_sample_answered(burst + 1)
+        assert stop(ctl2) == 0
+    finally:
+        _kill_all(ctl1, sim, ctl2)
+        relay.close()
+    second = json.loads(files["ctl2.json"].read_text())["link"]
+    assert second["dropped"]["replayed_signature"] == 300, second["dropped"]
+    assert second["dropped_total"] == 300 and second["accepted"] == 7  # the 7 fresh samples

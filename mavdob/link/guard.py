@@ -53,7 +53,8 @@ Accepted, but counted under ``notes``: time_repeated, new_session, time_resync (
 The peer: up / lost / back (``sessions.PeerWatch``): ``tick(now_s)`` declares it lost after
 ``peer_lost_s`` (2 s) of silence, and the next accepted message brings it back.
 
-Signing and pymavlink.  pymavlink's ``check_signature`` stores a stream's new timestamp *before*
+Signing and pymavlink.  A new signing stream whose first timestamp is older than this process's
+start is replayed_signature (``signing.py`` says why).  pymavlink's ``check_signature`` stores a stream's new timestamp *before*
 it compares the signature.  A forged packet with a far-future timestamp would then make every
 genuine packet of that stream look replayed.  The guard wraps the parser's ``check_signature``
 (pymavlink still does the check) and restores the stream timestamps whenever the check fails.
@@ -218,7 +219,7 @@ class InboundGuard:
         elif signing_key is not None:
             from mavdob.link.signing import enable_on_parser
 
-            enable_on_parser(self.parser, signing_key)
+            enable_on_parser(self.parser, signing_key, wall_clock=True)
         self.signing_enabled = self.parser.signing.secret_key is not None
         if self.signing_enabled:
             self._audit_signatures()
@@ -241,13 +242,19 @@ class InboundGuard:
 
     # -- signing ---------------------------------------------------------------------------------
     def _audit_signatures(self) -> None:
-        """Wrap pymavlink's check_signature: classify failures, and undo what a failure stored."""
+        """Wrap pymavlink's check_signature: classify failures, undo what a failure stored, and
+        refuse a new stream signed before this process started (``signing.py``, "Replays")."""
         check = self.parser.check_signature
         signing = self.parser.signing
+
+        not_before = getattr(signing, "not_before", None)
 
         def audited(msgbuf, src_system, src_component):
             saved = dict(signing.stream_timestamps)
             key = (msgbuf[-13], src_system, src_component)
+            if not_before is not None and key not in saved and _signed_at(msgbuf) < not_before:
+                self._sig_event = REPLAYED_SIGNATURE  # a new stream signed before this process started
+                return False
             ok = check(msgbuf, src_system, src_component)
             if not ok:
                 after = signing.stream_timestamps.get(key)
@@ -507,6 +514,11 @@ def _describe(msg: Any) -> str:
         return f"{kind} from {msg.get_srcSystem()}:{msg.get_srcComponent()}"
     except Exception:
         return repr(msg)[:80]
+def _signed_at(msgbuf) -> int:
+    """The signing timestamp of a signed frame (its 6 bytes before the 6-byte signature)."""
+    return int.from_bytes(bytes(msgbuf[-12:-6]), "little")
+
+
 def _describe_raw(data: bytes) -> str:
     """A datagram dropped unread, for the log: its length and what its header says."""
     if len(data) >= V2_HEADER_BYTES and data[0] == V2_MAGIC:

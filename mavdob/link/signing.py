@@ -16,14 +16,24 @@ Caution: a passphrase of exactly 32 bytes with no newline after it is read as a 
 way both processes read the file the same way.  An empty file is an error.  A file that other
 users can read only gets a warning.
 
-Timestamps.  pymavlink's initial timestamp is the wall-clock time since 1 January 2015 in
-10 µs units, and it adds one for each message signed.  A process that restarts therefore signs
-with timestamps above those of its previous run, and its peer accepts it again without being
-restarted, as long as the previous run did not send more than 100 000 messages a second on
-average.  Ours send about 5 000 a second (5 messages per sample at 1 kHz).  pymavlink rejects a
-timestamp that is not above the last one accepted on the same stream (link id, system id,
-component id).  It also rejects a new stream that starts more than one minute behind our own
-clock: the two machines' clocks must agree to within a minute.
+Timestamps (issue 12, items 3 and 4).  pymavlink's initial timestamp is the wall-clock time since
+1 January 2015 in 10 µs units, and it adds one for each message signed, and it rejects a new stream
+that starts more than one minute behind its own timestamp.  At 5 000 messages a second a stream
+then falls behind the wall clock by 0.95 s every second, so a peer that starts a minute later
+never accepts it.  Here the timestamp a message is signed with is max(next tick, wall clock)
+(``WallClockSigning``): it still increases by at least one per message, as the protocol asks, and
+never falls behind the wall clock.
+
+Replays into a restarted process.  pymavlink's stream table (the last timestamp per link id,
+system id, component id) starts empty in a new process, so anything captured in the minute before
+would be accepted again.  We chose the start-up rule over keeping the table in a file: a new
+stream whose first timestamp is older than this process's start (``not_before``) is refused as
+replayed_signature (``guard.py``).  Since every genuine message is now signed at or after the wall
+clock of its sending, nothing genuine is older than a process that receives it; a datagram signed
+before the process started is a replay.  The rule needs no state on disk (nothing to write per
+message, nothing lost to a kill -9, nothing to corrupt or to protect besides the key), at one
+cost: a peer on another host whose clock is d seconds behind ours is accepted d seconds after
+we start (on one host, d = 0).
 """
 
 from __future__ import annotations
@@ -32,12 +42,49 @@ import hashlib
 import os
 import stat
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
 KEY_LENGTH = 32  # MAVLink 2 signing uses a 32-byte secret key (SHA-256)
 CONTROLLER_LINK_ID = 1  # our link id when we sign (one link per process): the controller's...
 SIMULATOR_LINK_ID = 2  # ...and the simulator's, so that a tlog tells the two streams apart
+
+
+SIGNING_EPOCH_S = 1_420_070_400  # 1 January 2015 00:00 UTC: the MAVLink 2 signing timestamp's origin
+TICKS_PER_S = 100_000  # the signing timestamp counts 10 µs units
+START_BEHIND_ENV = "MAVDOB_TEST_SIGNING_START_BEHIND_S"  # tests only: start the tick counter this far behind the wall clock
+
+
+def wall_ticks(now_s: float | None = None) -> int:
+    """The wall clock (``time.time()`` unless given) as a signing timestamp: 10 µs units since 2015."""
+    now_s = time.time() if now_s is None else now_s
+    return int((max(now_s, SIGNING_EPOCH_S) - SIGNING_EPOCH_S) * TICKS_PER_S)
+
+
+class WallClockSigning:
+    """pymavlink's ``MAVLinkSigning`` state, whose ``timestamp`` never falls behind the wall clock.
+
+    pymavlink signs with ``mav.signing.timestamp`` and then adds one (``sign_packet``), and compares
+    a new stream with it (``check_signature``).  Reading ``timestamp`` here gives max(the stored
+    tick, the wall clock now), so each message is signed with max(next tick, wall clock).  Every
+    other attribute is the one pymavlink set up.  ``not_before``: the wall clock when signing was
+    set up (the process's start), for the guard's start-up rule (module docstring)."""
+
+    def __init__(self, base, clock=time.time):
+        self.__dict__.update({k: v for k, v in vars(base).items() if k != "timestamp"})
+        self._ticks = int(base.timestamp)
+        self._clock = clock
+        self.not_before = wall_ticks(clock())
+
+    @property
+    def timestamp(self) -> int:
+        now = wall_ticks(self._clock())
+        return self._ticks if self._ticks > now else now
+
+    @timestamp.setter
+    def timestamp(self, value: int) -> None:
+        self._ticks = int(value)
 
 
 class KeyFileError(ValueError):
@@ -114,16 +161,25 @@ def _mavutil():
 def enable(conn: Any, key: bytes, link_id: int) -> None:
     """Sign everything ``conn`` sends and require valid signatures on what it receives.  Calls
     pymavlink's ``conn.setup_signing`` with our refusing ``allow_unsigned_callback`` and pymavlink's
-    own initial timestamp."""
+    own initial timestamp, then keeps its timestamp at or above the wall clock (WallClockSigning).
+    The environment variable MAVDOB_TEST_SIGNING_START_BEHIND_S (tests only) starts the tick
+    counter that many seconds behind the wall clock, as a process signing with stock pymavlink
+    would be after running a while."""
     if len(key) != KEY_LENGTH:
         raise ValueError(f"a MAVLink signing key has {KEY_LENGTH} bytes, got {len(key)}")
-    conn.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=refuse_unsigned, link_id=link_id)
+    behind_s = float(os.environ.get(START_BEHIND_ENV, "0") or 0)
+    initial = wall_ticks(time.time() - behind_s) if behind_s else None
+    conn.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=refuse_unsigned, link_id=link_id,
+                       initial_timestamp=initial)
+    conn.mav.signing = WallClockSigning(conn.mav.signing)
 
 
-def enable_on_parser(mav: Any, key: bytes, link_id: int = 0, sign_outgoing: bool = False) -> None:
+def enable_on_parser(mav: Any, key: bytes, link_id: int = 0, sign_outgoing: bool = False, wall_clock: bool = False) -> None:
     """The same set-up on a bare pymavlink ``MAVLink`` object (a parser with no connection, e.g. a
     fuzzer's ``InboundGuard``).  It runs pymavlink's ``mavfile.setup_signing`` on a stand-in that
-    holds only ``mav``, so the initial timestamp is computed exactly as ``enable`` computes it."""
+    holds only ``mav``, so the initial timestamp is computed exactly as ``enable`` computes it.
+    wall_clock: keep the timestamp at or above the wall clock, as ``enable`` does (without it, the
+    stock pymavlink tick counter: what tests use to play a stock sender)."""
     if len(key) != KEY_LENGTH:
         raise ValueError(f"a MAVLink signing key has {KEY_LENGTH} bytes, got {len(key)}")
 
@@ -135,6 +191,8 @@ def enable_on_parser(mav: Any, key: bytes, link_id: int = 0, sign_outgoing: bool
     _mavutil().mavfile.setup_signing(
         holder, key, sign_outgoing=sign_outgoing, allow_unsigned_callback=refuse_unsigned, link_id=link_id
     )
+    if wall_clock:
+        mav.signing = WallClockSigning(mav.signing)
 
 
 __all__ = [
@@ -142,6 +200,7 @@ __all__ = [
     "KEY_LENGTH",
     "KeyFileError",
     "SIMULATOR_LINK_ID",
+    "WallClockSigning",
     "enable",
     "enable_on_parser",
     "key_from_bytes",
@@ -149,4 +208,5 @@ __all__ = [
     "load_key",
     "passphrase_key",
     "refuse_unsigned",
+    "wall_ticks",
 ]
