@@ -8,7 +8,9 @@ Per sample k (time_usec = TIME_ORIGIN_USEC + k * dt_us, dt_us = round(1e6 / rate
      profile), and HIL_SENSOR last: it is the controller's trigger;
   3. lockstep: wait for the HIL_ACTUATOR_CONTROLS whose time_usec equals this HIL_SENSOR's; other
      answers are counted as stale and ignored.  realtime: wait for the wall clock, applying the
-     newest answer received;
+     newest answer received; a sample whose answer has not arrived when its period ends is
+     counted in late_answers (later than one period, or never: the degradation a missed-deadline
+     count does not show);
   4. sim.step(omega) for one control period.
 
 This is ``experiment.run_inprocess`` with MAVLink in the middle: m = sim.measure(); cmd =
@@ -151,6 +153,8 @@ class BridgeCounters:
     replies: int = 0  # answers to the current sample (lockstep: the ones that advanced the clock)
     stale_replies: int = 0  # answers to another sample (lockstep: ignored)
     late_commands: int = 0  # realtime: answers that arrived after their sample's period
+    late_answers: int = 0  # realtime: samples whose answer was not in by the end of their period (late or never)
+    periods: int = 0  # realtime: samples whose period ended after the first answer (late_answers' denominator)
     timeouts: int = 0  # lockstep waits that gave up after reply_timeout_s
     missed_deadlines: int = 0  # realtime: samples that started more than one period late
     resends: int = 0  # samples sent again: sample 0 until a first answer, then any unanswered one
@@ -315,8 +319,15 @@ class SimBridge:
     def status_line(self) -> str:
         c = self.counters
         k = max(self.max_sent_k, 0)
-        return (f"status: step {k}/{self.n_steps} (t = {k * self.dt_us * 1e-6:.2f} s), {c.replies} replies, "
+        late = ""
+        if self.options.clock == "realtime":
+            late = f"{c.late_answers} answers later than a period ({100 * self._late_fraction():.1f} %), "
+        return (f"status: step {k}/{self.n_steps} (t = {k * self.dt_us * 1e-6:.2f} s), {c.replies} replies, {late}"
                 f"{c.timeouts} timeouts, {c.idle_steps} idle steps; {self.guard.status_text()}")
+
+    def _late_fraction(self) -> float:
+        c = self.counters
+        return c.late_answers / c.periods if c.periods else 0.0
 
     def handle(self, msg) -> None:
         kind = msg.get_type()
@@ -535,6 +546,9 @@ class SimBridge:
                         t_start = time.monotonic() - k * self.dt_us * 1e-6
                 elif realtime:
                     self._wait_until(t_start + (k + 1) * self.dt_us * 1e-6)
+                    self.counters.periods += 1
+                    if self.fresh is None:  # this sample's answer is later than one period, or lost
+                        self.counters.late_answers += 1
                 else:
                     self._wait_lockstep(bundle)
                 if not realtime and self.fresh is not None:
@@ -606,6 +620,9 @@ class SimBridge:
             "stale_replies": c.stale_replies,
             "timeouts": c.timeouts,
             "late_commands": c.late_commands,
+            # realtime: samples whose answer had not arrived by the end of their period (later, or never)
+            "late_answers": c.late_answers if self.options.clock == "realtime" else None,
+            "late_answer_fraction": self._late_fraction() if self.options.clock == "realtime" else None,
             "missed_deadlines": c.missed_deadlines,
             "resends": c.resends,
             "disarmed_steps": c.disarmed_steps,

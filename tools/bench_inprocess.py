@@ -50,6 +50,8 @@ from mavdob.control.core import ControllerCore  # noqa: E402
 from mavdob.studies.experiment import DIVERGED_ANGLE_RAD, DIVERGED_POSITION_M, run_inprocess  # noqa: E402
 from sim_bridge.simulator import Simulator  # noqa: E402
 
+from benchlib import table  # noqa: E402  (tools/: the shared report code)
+
 TARGET_REAL_TIME = 50.0  # x real time at the scenario's rate
 TARGET_RATE_HZ = 1000.0
 
@@ -223,14 +225,6 @@ def bench_rotorpy(duration_s: float, dt_s: float, params: str) -> dict:
 
 
 # --- report -------------------------------------------------------------------------------------
-
-
-def table(rows, head) -> str:
-    cells = [head] + [[str(c) for c in r] for r in rows]
-    widths = [max(len(r[i]) for r in cells) for i in range(len(head))]
-    lines = ["  ".join(c.ljust(w) if j == 0 else c.rjust(w) for j, (c, w) in enumerate(zip(r, widths))) for r in cells]
-    lines.insert(1, "-" * len(lines[0]))
-    return "\n".join(lines)
 
 
 def versus_target(us_per_step: float, dt_s: float) -> str:
