@@ -74,3 +74,61 @@ def test_relay_over_loopback_with_duplication_corruption_and_delay():
         proxy.close()
     assert proxy.stats.forward.duplicated == 1 and proxy.stats.back.corrupted == 1
     assert proxy.stats.forward.sent == 2 and proxy.stats.back.sent == 1
+
+
+def _relay_with(peer=None):
+    target = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    target.bind(("127.0.0.1", 0))
+    target.settimeout(2.0)
+    proxy = FaultProxy(("127.0.0.1", 0), target.getsockname(), seed=1, peer=peer)
+    thread = threading.Thread(target=proxy.run, kwargs={"duration_s": 10.0}, daemon=True)
+    thread.start()
+    return target, proxy, thread
+
+
+def _udp():
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    s.settimeout(0.5)
+    return s
+
+
+def test_answers_go_only_to_the_first_speaker_not_to_whoever_writes_last():
+    """Issue 12, item 8: a stranger writing to the listen port neither gets the answers nor is relayed."""
+    target, proxy, thread = _relay_with()
+    sim, stranger = _udp(), _udp()
+    try:
+        sim.sendto(b"sensor", proxy.listen_address)
+        _, relay_addr = target.recvfrom(100)
+        stranger.sendto(b"forged", proxy.listen_address)  # the last writer now
+        target.sendto(b"answer", relay_addr)
+        assert sim.recvfrom(100)[0] == b"answer"
+        with pytest.raises(socket.timeout):
+            stranger.recvfrom(100)
+        with pytest.raises(socket.timeout):
+            target.settimeout(0.3)
+            target.recvfrom(100)  # the forgery was not relayed
+    finally:
+        proxy.stop()
+        thread.join(5)
+        proxy.close()
+    assert proxy.stats.forward.strangers == 1 and proxy.stats.forward.sent == 1
+
+
+def test_a_pinned_peer_is_the_only_one_relayed_even_if_another_speaks_first():
+    sim, stranger = _udp(), _udp()
+    target, proxy, thread = _relay_with(peer=sim.getsockname())
+    try:
+        stranger.sendto(b"first", proxy.listen_address)
+        sim.sendto(b"sensor", proxy.listen_address)
+        data, relay_addr = target.recvfrom(100)
+        assert data == b"sensor"
+        target.sendto(b"answer", relay_addr)
+        assert sim.recvfrom(100)[0] == b"answer"
+        with pytest.raises(socket.timeout):
+            stranger.recvfrom(100)
+    finally:
+        proxy.stop()
+        thread.join(5)
+        proxy.close()
+    assert proxy.stats.forward.strangers == 1

@@ -35,6 +35,8 @@ def _hostport(text: str) -> tuple[str, int]:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--listen", type=_hostport, required=True, help="HOST:PORT the first-speaking side sends to")
     p.add_argument("--target", type=_hostport, required=True, help="HOST:PORT of the other side (it listens)")
+    p.add_argument("--peer", type=_hostport, help="HOST:PORT of the listen side's sender: only it is relayed and "
+                   "answered (default: the first address that writes to --listen)")
     p.add_argument("--faults", default="", help="faults of both directions")
     p.add_argument("--forward", default="", help="faults of the listen -> target direction (on top of --faults)")
     p.add_argument("--back", default="", help="faults of the target -> listen direction (on top of --faults)")
@@ -53,7 +55,7 @@ def run(args) -> int:
     except ValueError as exc:
         print(f"mavdob proxy: {exc}", file=sys.stderr)
         return 2
-    proxy = FaultProxy(args.listen, args.target, forward, back, seed=args.seed)
+    proxy = FaultProxy(args.listen, args.target, forward, back, seed=args.seed, peer=args.peer)
     signal.signal(signal.SIGTERM, lambda *_: proxy.stop())
     signal.signal(signal.SIGINT, lambda *_: proxy.stop())
     try:

@@ -93,6 +93,7 @@ class DirectionStats:
     duplicated: int = 0
     reordered: int = 0
     corrupted: int = 0
+    strangers: int = 0  # forward: datagrams on the listen port from an address other than the peer's, not relayed
 
 
 class FaultChannel:
@@ -157,7 +158,13 @@ class ProxyStats:
 
 
 class FaultProxy:
-    """The relay.  ``run(duration_s)`` serves until the duration passes or ``stop()`` is called."""
+    """The relay.  ``run(duration_s)`` serves until the duration passes or ``stop()`` is called.
+
+    peer: the listen side's address, pinned (``--peer``); None: the address that speaks first.
+    Only the peer's datagrams are relayed and the answers go only to it: anyone else writing to
+    the listen port is counted (``strangers``) and ignored, so that it can neither take the
+    answers (issue 12, item 8) nor inject into the link through the relay.
+    """
 
     def __init__(
         self,
@@ -166,6 +173,7 @@ class FaultProxy:
         forward: FaultSpec = FaultSpec(),
         back: FaultSpec = FaultSpec(),
         seed: int = 0,
+        peer: tuple[str, int] | None = None,
     ):
         rng = np.random.default_rng(seed)
         fwd_rng, back_rng = rng.spawn(2)
@@ -176,7 +184,7 @@ class FaultProxy:
         self.target_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.target_sock.bind((listen[0], 0))
         self.target = target
-        self.peer: tuple[str, int] | None = None  # the listen side's address, learnt from its first datagram
+        self.peer: tuple[str, int] | None = peer  # the listen side's address: pinned, or its first datagram's
         self.queue: list[tuple[float, int, str, bytes]] = []
         self._seq = 0
         self._stop = False
@@ -224,7 +232,11 @@ class FaultProxy:
                     except OSError:  # e.g. ICMP port unreachable reported on the next read
                         continue
                     if key.data == "forward":
-                        self.peer = addr
+                        if self.peer is None:
+                            self.peer = addr
+                        elif addr != self.peer:
+                            self.stats.forward.strangers += 1
+                            continue
                     now = time.monotonic()
                     self._schedule(key.data, data, now, now - start)
                 self._flush(time.monotonic())
