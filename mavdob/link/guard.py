@@ -281,6 +281,9 @@ class InboundGuard:
             if reason is not None:
                 c.unread_drops += 1
                 self._drop(reason, None, raw=data)
+            elif datagram and len(data) >= V2_HEADER_BYTES:
+                c.decoded += 1
+                out = self._decode_one(data, now_s)
             else:
                 c.decoded += datagram
                 out = self._parse(data, now_s, datagram)
@@ -327,6 +330,22 @@ class InboundGuard:
             return MULTIPLE_FRAMES if n > frame else TRUNCATED if n < frame else MAVLINK1
         return GARBAGE
 
+    def _decode_one(self, data: bytes, now_s: float) -> list:
+        """A datagram that the header checks found to be one whole MAVLink 2 frame from an allowed
+        sender, of a type this process takes: pymavlink decodes it (CRC, signature) as its
+        parse_char would, without the stream buffer; only the content checks are left."""
+        self._sig_event = None
+        try:
+            if data[2] & ~D.MAVLINK_IFLAG_SIGNED:
+                raise D.MAVError(f"invalid incompat_flags 0x{data[2]:x}")  # as pymavlink's __parse_char_legacy
+            m = self.parser.decode(bytearray(data))
+        except D.MAVError as exc:
+            m = D.MAVLink_bad_data(bytearray(data), exc.message)
+        if m.get_type() == "BAD_DATA":
+            self._drop(self._bad_data_reason(m), m, str(getattr(m, "reason", "")))
+            return []
+        return [m] if self._accept(m, now_s, self._content_reason) else []
+
     def _parse(self, data: bytes, now_s: float, datagram: bool) -> list:
         out = []
         parser = self.parser
@@ -372,8 +391,11 @@ class InboundGuard:
     def check(self, msg: Any, now_s: float) -> bool:
         """True: let ``msg`` through (it is counted as accepted and as a sign of the peer's life).
         False: drop it; it is counted under ``last_reason``."""
+        return self._accept(msg, now_s, self._classify)
+
+    def _accept(self, msg: Any, now_s: float, classify) -> bool:
         try:
-            reason = self._classify(msg, now_s)
+            reason = classify(msg, now_s)
         except Exception as exc:  # a message of a shape we did not foresee
             reason = GUARD_ERROR
             self._drop(reason, msg, f"{type(exc).__name__}: {exc}")
@@ -425,6 +447,13 @@ class InboundGuard:
             return WRONG_SENDER
         if kind not in self.profile.accepted_types:
             return UNEXPECTED_TYPE
+        return self._content_reason(msg, now_s, kind, ids)
+
+    def _content_reason(self, msg: Any, now_s: float, kind: str | None = None, ids: tuple | None = None) -> str | None:
+        """Steps 5-7 (the header's checks are done): values, commands, time."""
+        if kind is None:
+            kind = msg.get_type()
+            ids = (msg.get_srcSystem(), msg.get_srcComponent())
         validate = VALIDATORS.get(kind)
         if validate is not None:
             reason = validate(self, msg)

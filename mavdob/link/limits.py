@@ -39,6 +39,10 @@ SET_INTERVAL_MAX_US = 1.0e8  # MAV_CMD_SET_MESSAGE_INTERVAL: -1 (off), 0 (defaul
 
 
 def _finite(*values) -> bool:
+    """No NaN and no Inf among ``values``.  A finite sum proves it at once (a NaN or an Inf makes the
+    sum NaN or Inf); only a sum that is not finite (or has overflowed) is looked at value by value."""
+    if math.isfinite(sum(values)):
+        return True
     isfinite = math.isfinite
     for v in values:
         if not isfinite(v):
@@ -47,8 +51,7 @@ def _finite(*values) -> bool:
 
 
 def _max_abs(*values) -> float:
-    return max(abs(v) for v in values)
-
+    return max(map(abs, values))
 
 
 # --------------------------------------------------------------------------------------------
