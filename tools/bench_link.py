@@ -54,6 +54,8 @@ def main(argv=None) -> int:
                          "(default: none)")
     ap.add_argument("--profile", action="store_true",
                     help="--lockstep: one more two-process run with both processes under cProfile; top functions of each")
+    ap.add_argument("--unsigned", dest="signing", action="store_false",
+                    help="--lockstep: the two processes without --signing-key (default: signed, as the target asks)")
     ap.add_argument("--repeats", type=int, default=3, help="--lockstep repeats (default: 3)")
     ap.add_argument("--relay-parser", choices=("pymavlink", "header"), default="pymavlink",
                     help="--realtime: time_usec via pymavlink parse_buffer or from the payload bytes (default: pymavlink)")

@@ -209,7 +209,7 @@ def part_lockstep(a, workdir: Path) -> dict:
     if a.profile:
         log("two-process lockstep under cProfile")
         out["profile"] = run_two_process(a.scenario, a.rates[0], a.lockstep_duration, a.observer, "lockstep", workdir,
-                                         "lockstep-profile", profile=True)
+                                         "lockstep-profile", profile=True, signing=a.signing)
     return out
 
 
@@ -219,14 +219,14 @@ def lockstep_mode(a, workdir: Path, mode: str, codec: dict) -> dict:
     out_sizes, back_size = StepMessages(a.scenario, "link").wire_sizes()
     res = {"rate_hz": rate, "duration_s": a.lockstep_duration, "steps": steps, "repeats": a.repeats,
            "scenario": a.scenario, "observer": a.observer, "wire": {"out_bytes": out_sizes, "back_bytes": back_size},
-           "affinity": mode, "affinity_text": affinity_text(mode), "codec": codec, "runs": []}
+           "affinity": mode, "affinity_text": affinity_text(mode), "codec": codec, "runs": [], "signed": a.signing}
     for i in range(a.repeats):
         run = {}
         log(f"[{mode}] repeat {i + 1}/{a.repeats}: in-process")
         run["inprocess"] = bench_inprocess(a.scenario, rate, a.lockstep_duration, a.observer)
         log(f"[{mode}] repeat {i + 1}/{a.repeats}: two-process lockstep")
         run["two_process"] = run_two_process(a.scenario, rate, a.lockstep_duration, a.observer, "lockstep", workdir,
-                                             f"lockstep-{mode}-{i + 1}")
+                                             f"lockstep-{mode}-{i + 1}", signing=a.signing)
         log(f"[{mode}] repeat {i + 1}/{a.repeats}: floor (codec.encode_* + pymavlink + UDP)")
         run["floor"] = bench_floor(a.scenario, rate, steps, "link")
         log(f"[{mode}] repeat {i + 1}/{a.repeats}: floor (pymavlink only + UDP)")
@@ -310,7 +310,7 @@ def report_lockstep_mode(res: dict, codec: bool = True) -> list[str]:
 
     rows = [
         ["in-process (experiment.run_inprocess)", *cell(s["inprocess"])],
-        ["two-process lockstep (controller + mavdob-sim, UDP)", *cell(s["two_process"])],
+        [f"two-process lockstep (controller + mavdob-sim, UDP{', signed' if res.get('signed') else ''})", *cell(s["two_process"])],
         ["floor: codec.encode_* + pymavlink + UDP, 3 out / 1 back", *cell(s["floor"])],
         ["floor: pymavlink only + UDP (fields precomputed)", *cell(s["floor_pymavlink"])],
         [f"bare UDP, {len(res['wire']['out_bytes'])} datagrams out / 1 back (raw sockets)", *cell(s["udp_3x1"])],

@@ -299,8 +299,9 @@ def start_peer(side: str, *args: str) -> subprocess.Popen:
 
 
 def run_two_process(scenario_name: str, rate: float, duration: float, observer: str, clock: str, workdir: Path,
-                    tag: str, relay=None, profile: bool = False) -> dict:
-    """The controller (udpin) and the simulator (udpout) as shipped; with ``relay`` (a TimingRelay
+                    tag: str, relay=None, profile: bool = False, signing: bool = False) -> dict:
+    """The controller (udpin) and the simulator (udpout) as shipped; with ``signing`` both sign and
+    check every message (``--signing-key``, a fresh key in WORKDIR/TAG.key); with ``relay`` (a TimingRelay
     factory taking the controller's port) the simulator speaks to the relay instead; with ``profile``
     both run under ``python -m cProfile -o WORKDIR/TAG-{ctl,sim}.prof``."""
     py = sys.executable
@@ -310,8 +311,14 @@ def run_two_process(scenario_name: str, rate: float, duration: float, observer: 
     ctl_json, sim_json = workdir / f"{tag}-ctl.json", workdir / f"{tag}-sim.json"
     for p in (ctl_json, sim_json):
         p.unlink(missing_ok=True)
+    key_args = []
+    if signing:
+        key = workdir / f"{tag}.key"
+        key.write_bytes(os.urandom(32))
+        key.chmod(0o600)
+        key_args = ["--signing-key", str(key)]
     ctl_cmd = [*wrap("controller"), *(["mavdob.commands.cli"] if profile else ["-m", "mavdob"]), "controller", "--connect", f"udpin:{HOST}:{pc}", "--scenario", scenario_name,
-               "--observer", observer, "--rate", f"{rate:g}", "--json", str(ctl_json)]
+               "--observer", observer, "--rate", f"{rate:g}", "--json", str(ctl_json), *key_args]
     out = {"controller_cmd": ctl_cmd}
     ctl_log = open(workdir / f"{tag}-ctl.log", "w")
     sim_log = open(workdir / f"{tag}-sim.log", "w")
@@ -326,7 +333,7 @@ def run_two_process(scenario_name: str, rate: float, duration: float, observer: 
             relay_obj = relay(pc)
             port = relay_obj.port
         sim_cmd = [*wrap("sim"), *(["sim_bridge.cli"] if profile else ["-m", "sim_bridge"]), "--connect", f"udpout:{HOST}:{port}", "--scenario", scenario_name,
-                   "--clock", clock, "--rate", f"{rate:g}", "--duration", f"{duration:g}", "--json", str(sim_json)]
+                   "--clock", clock, "--rate", f"{rate:g}", "--duration", f"{duration:g}", "--json", str(sim_json), *key_args]
         out["sim_cmd"] = sim_cmd
         c0 = _children_cpu_s()
         meter = CpuMeter(track=[ctl])
