@@ -197,6 +197,9 @@ def poll(conn: Any, timeout_s: float) -> Iterator[Any]:
 
 MAX_DATAGRAM = 65535
 READS_PER_POLL = 2000  # datagrams (or TCP chunks) read per poll at most, then back to the caller's clock
+READ_CAP = 281  # bytes copied out of a datagram: one maximum MAVLink 2 frame (guard.MAX_FRAME_BYTES) + 1
+TRUNCATING_READS = sys.platform.startswith("linux") and hasattr(socket, "MSG_TRUNC")  # recv returns the full length
+LOG_FIRST_DETAILS = 3  # wrong_address drops whose text is built (the guard logs only its first few of a kind)
 
 
 class Receiver:
@@ -217,6 +220,8 @@ class Receiver:
         self.listening = bool(getattr(conn, "udp_server", False))
         self.peer_address: tuple | None = None  # udpin: where answers go (see _adopt)
         self.answer_to = getattr(getattr(guard, "profile", None), "answer_to", frozenset())
+        self._buf: bytearray | None = None  # UDP: the one receive buffer (and a memoryview of it)
+        self._view: memoryview | None = None
 
     def poll(self, timeout_s: float) -> Iterator[Any]:
         if not self.pending:
@@ -240,11 +245,21 @@ class Receiver:
             self._read_tcp()
 
     def _read_udp(self) -> None:
+        """Each datagram is read into one buffer kept for the purpose (no 64 KB allocation per read),
+        at most READ_CAP bytes of it on Linux, and handed to the guard as a view of it, with its real
+        length: a datagram dropped from its header is never copied again."""
         conn, guard = self.conn, self.guard
         sock = conn.port
+        if self._buf is None:
+            self._buf = bytearray(MAX_DATAGRAM)
+            self._view = memoryview(self._buf)
+        buf, view = self._buf, self._view
+        # Linux: copy out at most one frame and a byte; MSG_TRUNC still returns the datagram's real
+        # length, so a 64 KB datagram costs a 281-byte copy and is dropped as oversized.
+        cap, flags = (READ_CAP, socket.MSG_TRUNC) if TRUNCATING_READS else (MAX_DATAGRAM, 0)
         for _ in range(READS_PER_POLL):
             try:
-                data, addr = sock.recvfrom(MAX_DATAGRAM)
+                n, addr = sock.recvfrom_into(buf, cap, flags)
             except (BlockingIOError, InterruptedError):
                 return
             except ConnectionRefusedError:  # an ICMP "port unreachable" for something we sent
@@ -253,10 +268,11 @@ class Receiver:
                 return
             now = self.clock()
             if not self.listening and addr != conn.destination_addr:
+                logged = guard.counters.dropped["wrong_address"] < LOG_FIRST_DETAILS
                 guard.drop("wrong_address", f"a datagram from {addr[0]}:{addr[1]}, not from the peer "
-                                            f"{conn.destination_addr[0]}:{conn.destination_addr[1]}")
+                                            f"{conn.destination_addr[0]}:{conn.destination_addr[1]}" if logged else "")
                 continue
-            msgs = guard.feed(data, now, datagram=True)
+            msgs = guard.feed(view[:min(n, cap)], now, datagram=True, size=n)
             if msgs:
                 if self.listening and (self.peer_address is None or msgs[-1].get_type() in self.answer_to):
                     self._adopt(addr)

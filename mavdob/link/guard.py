@@ -267,20 +267,23 @@ class InboundGuard:
         self.parser.check_signature = audited
 
     # -- raw input -------------------------------------------------------------------------------
-    def feed(self, data: bytes, now_s: float, datagram: bool = True) -> list:
+    def feed(self, data: bytes | memoryview, now_s: float, datagram: bool = True, size: int | None = None) -> list:
         """Parse ``data`` (one UDP datagram, or a chunk of a TCP stream) and return the accepted
-        messages in order.  Never raises."""
+        messages in order.  Never raises.  ``data`` may be a view of the caller's receive buffer:
+        nothing keeps a reference to it after the call.  ``size``: the datagram's real length when
+        only its first bytes were read (``connection.Receiver`` reads at most 281)."""
         t0 = time.perf_counter()
         c = self.counters
         c.datagrams += 1
-        c.bytes += len(data)
+        size = len(data) if size is None else size
+        c.bytes += size
         drops = self._drops
         out: list = []
         try:
-            reason = self._unread_reason(data) if datagram else None
+            reason = self._unread_reason(data, size) if datagram else None
             if reason is not None:
                 c.unread_drops += 1
-                self._drop(reason, None, raw=data)
+                self._drop(reason, None, raw=data, size=size)
             elif datagram and len(data) >= V2_HEADER_BYTES:
                 c.decoded += 1
                 out = self._decode_one(data, now_s)
@@ -291,16 +294,16 @@ class InboundGuard:
             self._drop(GUARD_ERROR, None, f"{type(exc).__name__}: {exc}")
             self._reset_parser()
         if self._drops != drops and not out:
-            c.dropped_bytes += len(data)
+            c.dropped_bytes += size
             c.drop_time_s += time.perf_counter() - t0
         return out
 
-    def _unread_reason(self, data: bytes) -> str | None:
+    def _unread_reason(self, data, size: int) -> str | None:
         """The drop reason a datagram's length and header bytes give, or None: decode it.
         Reads at most 10 bytes of the datagram (see the module docstring, step 0)."""
-        n = len(data)
-        if n > MAX_FRAME_BYTES:
+        if size > MAX_FRAME_BYTES:
             return OVERSIZED
+        n = len(data)
         if n == 0:
             return None
         magic = data[0]
@@ -416,13 +419,13 @@ class InboundGuard:
         self._drop(reason, msg, detail)
         return False
 
-    def _drop(self, reason: str, msg: Any, detail: str = "", raw: bytes | None = None) -> None:
+    def _drop(self, reason: str, msg: Any, detail: str = "", raw=None, size: int = 0) -> None:
         c = self.counters
         self._drops += 1
         n = c.dropped[reason] = c.dropped.get(reason, 0) + 1
         self.last_reason = reason
         if n <= LOG_FIRST:
-            what = detail or (_describe_raw(raw) if raw is not None else _describe(msg))
+            what = detail or (_describe_raw(raw, size) if raw is not None else _describe(msg))
             more = " (further drops of this kind are only counted)" if n == LOG_FIRST else ""
             self.log(f"dropped ({reason}): {what}{more}")
         if self.on_drop is not None:
@@ -548,12 +551,12 @@ def _signed_at(msgbuf) -> int:
     return int.from_bytes(bytes(msgbuf[-12:-6]), "little")
 
 
-def _describe_raw(data: bytes) -> str:
+def _describe_raw(data, size: int) -> str:
     """A datagram dropped unread, for the log: its length and what its header says."""
     if len(data) >= V2_HEADER_BYTES and data[0] == V2_MAGIC:
         msgid = data[7] | data[8] << 8 | data[9] << 16
-        return f"a {len(data)}-byte datagram, header: msgid {msgid} from {data[5]}:{data[6]}"
-    return f"a {len(data)}-byte datagram starting {data[:4].hex() or '(empty)'}"
+        return f"a {size}-byte datagram, header: msgid {msgid} from {data[5]}:{data[6]}"
+    return f"a {size}-byte datagram starting {bytes(data[:4]).hex() or '(empty)'}"
 
 
 # --------------------------------------------------------------------------------------------
