@@ -10,9 +10,10 @@ Both processes (``mavdob controller`` and ``mavdob-sim``) pass every datagram th
     guard.counters.dropped["bad_crc"]                                 # drops by reason
     guard.summary()                                                   # JSON-ready, for --json "link"
 
-The parts: the drop reasons (``reasons.py``), the per-message sanity limits with their sources
+The parts: the drop reasons (``reasons.py``), what each process takes (``profiles.py``), the
+header checks of the cheap path (``wire.py``), the per-message sanity limits with their sources
 (``limits.py``), the time and session checks and the peer's liveness (``sessions.py``); this
-module holds the pipeline, the profiles and the counters.
+module holds the pipeline and the counters.
 
 A bounded cost per hostile datagram.  A genuine datagram holds exactly one MAVLink 2 frame of at
 most MAX_FRAME_BYTES (280) bytes.  With ``datagram=True`` (UDP) the guard first reads only the
@@ -75,9 +76,11 @@ from mavdob.link.identity import DEFAULT_CONTROLLER_ALLOW, DEFAULT_SIMULATOR_ALL
 from mavdob.link.limits import VALIDATORS
 from mavdob.link.reasons import *  # noqa: F401,F403  (the reason names are part of this module's interface)
 from mavdob.link.reasons import (
-    BAD_CRC, BAD_FRAMING, BAD_SIGNATURE, DROP_REASONS, GARBAGE, GUARD_ERROR, MAVLINK1, MULTIPLE_FRAMES, NOTES,
-    OVERSIZED, REPLAYED_SIGNATURE, TRUNCATED, UNEXPECTED_TYPE, UNKNOWN_MSGID, UNSIGNED, WRONG_ADDRESS, WRONG_SENDER,
+    BAD_CRC, BAD_FRAMING, BAD_SIGNATURE, DROP_REASONS, GARBAGE, GUARD_ERROR, MAVLINK1, NOTES, REPLAYED_SIGNATURE,
+    TRUNCATED, UNEXPECTED_TYPE, UNKNOWN_MSGID, UNSIGNED, WRONG_ADDRESS, WRONG_SENDER,
 )
+from mavdob.link.profiles import CONTROLLER, SIMULATOR, Profile  # noqa: F401  (part of this module's interface)
+from mavdob.link.wire import MAX_FRAME_BYTES, V1_MAGIC, V2_HEADER_BYTES, describe_raw, header_reason  # noqa: F401
 from mavdob.link.sessions import (  # noqa: F401  (part of this module's interface)
     MAX_TIME_JUMP_US, PEER_LOST_S, SENSOR_TIME_FIELDS, SESSION_GAP_S, SESSION_START_WINDOW_US, PeerStatus, PeerWatch,
     TimeChecks,
@@ -85,66 +88,6 @@ from mavdob.link.sessions import (  # noqa: F401  (part of this module's interfa
 
 D = codec.DIALECT
 LOG_FIRST = 3  # drops of each reason logged in full; later ones are only counted
-
-# MAVLink 2 frame layout (mavlink.io/en/guide/serialization.html): magic, len, incompat flags,
-# compat flags, seq, sysid, compid, msgid (3 bytes, little-endian), payload, CRC (2), signature (13)
-V2_MAGIC, V1_MAGIC = 0xFD, 0xFE
-V2_HEADER_BYTES, CRC_BYTES, SIGNATURE_BYTES = 10, 2, 13
-V1_HEADER_BYTES = 6
-MAX_FRAME_BYTES = V2_HEADER_BYTES + 255 + CRC_BYTES + SIGNATURE_BYTES  # 280: the longest MAVLink 2 frame
-KNOWN_MSGIDS = frozenset(D.mavlink_map)
-
-
-# --------------------------------------------------------------------------------------------
-# Profiles and the allow-list
-
-
-@dataclass(frozen=True)
-class Profile:
-    """What one process takes from its peer.
-
-    accepted_types: message types let through (everything else is unexpected_type);
-    commands: COMMAND_LONG commands honoured (others: refused_command);
-    interval_msgids: MAV_CMD_SET_MESSAGE_INTERVAL's param1 values honoured (others: refused_command);
-    sensor_times: whether sensor time stamps are checked (SENSOR_TIME_FIELDS);
-    replies: whether HIL_ACTUATOR_CONTROLS must answer a sample that was sent (``reply_expected``);
-    answer_to: a listening (udpin:) end sends to the address its last accepted message of one of
-        these types came from (before any, to the first accepted sender).  The controller answers
-        where the accepted HIL_SENSOR came from, so an accepted HEARTBEAT or COMMAND_ACK from
-        elsewhere does not redirect its answers; the simulator follows its controller's answers
-        and HEARTBEATs (a restarted controller on a new port says HEARTBEAT first).
-    """
-
-    name: str
-    accepted_types: frozenset
-    commands: frozenset = frozenset()
-    interval_msgids: frozenset = frozenset()
-    sensor_times: bool = False
-    replies: bool = False
-    answer_to: frozenset = frozenset()
-
-
-CONTROLLER = Profile(
-    "controller",
-    frozenset({"HIL_SENSOR", "ATTITUDE", "LOCAL_POSITION_NED", "HIL_STATE_QUATERNION", "HIL_GPS", "HEARTBEAT", "COMMAND_ACK"}),
-    sensor_times=True,
-    answer_to=frozenset({"HIL_SENSOR"}),
-)
-"""The controller takes sensors, state, HEARTBEAT and COMMAND_ACK from its simulator or autopilot."""
-
-SIMULATOR = Profile(
-    "simulator",
-    frozenset({"HIL_ACTUATOR_CONTROLS", "HEARTBEAT", "COMMAND_LONG"}),
-    commands=frozenset({D.MAV_CMD_SET_MESSAGE_INTERVAL}),
-    interval_msgids=frozenset({
-        D.MAVLINK_MSG_ID_HEARTBEAT, D.MAVLINK_MSG_ID_HIL_SENSOR, D.MAVLINK_MSG_ID_HIL_GPS,
-        D.MAVLINK_MSG_ID_HIL_STATE_QUATERNION, D.MAVLINK_MSG_ID_ATTITUDE, D.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
-    }),
-    replies=True,
-    answer_to=frozenset({"HIL_ACTUATOR_CONTROLS", "HEARTBEAT"}),
-)
-"""The simulator takes actuator commands, HEARTBEAT and SET_MESSAGE_INTERVAL from its controller."""
-
 
 # --------------------------------------------------------------------------------------------
 # Counters
@@ -280,7 +223,7 @@ class InboundGuard:
         drops = self._drops
         out: list = []
         try:
-            reason = self._unread_reason(data, size) if datagram else None
+            reason = header_reason(data, size, self.signing_enabled, self.allow, self._type_ids) if datagram else None
             if reason is not None:
                 c.unread_drops += 1
                 self._drop(reason, None, raw=data, size=size)
@@ -297,41 +240,6 @@ class InboundGuard:
             c.dropped_bytes += size
             c.drop_time_s += time.perf_counter() - t0
         return out
-
-    def _unread_reason(self, data, size: int) -> str | None:
-        """The drop reason a datagram's length and header bytes give, or None: decode it.
-        Reads at most 10 bytes of the datagram (see the module docstring, step 0)."""
-        if size > MAX_FRAME_BYTES:
-            return OVERSIZED
-        n = len(data)
-        if n == 0:
-            return None
-        magic = data[0]
-        if magic == V2_MAGIC:
-            if n < V2_HEADER_BYTES:
-                return TRUNCATED
-            flags = data[2]
-            frame = V2_HEADER_BYTES + data[1] + CRC_BYTES + (SIGNATURE_BYTES if flags & D.MAVLINK_IFLAG_SIGNED else 0)
-            if n > frame:
-                return MULTIPLE_FRAMES
-            if n < frame:
-                return TRUNCATED
-            msgid = data[7] | data[8] << 8 | data[9] << 16
-            if msgid not in KNOWN_MSGIDS:
-                return UNKNOWN_MSGID
-            if self.signing_enabled and not flags & D.MAVLINK_IFLAG_SIGNED:
-                return UNSIGNED
-            if (data[5], data[6]) not in self.allow:
-                return WRONG_SENDER
-            if msgid not in self._type_ids:
-                return UNEXPECTED_TYPE
-            return None
-        if magic == V1_MAGIC:
-            if n < V1_HEADER_BYTES:
-                return TRUNCATED
-            frame = V1_HEADER_BYTES + data[1] + CRC_BYTES
-            return MULTIPLE_FRAMES if n > frame else TRUNCATED if n < frame else MAVLINK1
-        return GARBAGE
 
     def _decode_one(self, data: bytes, now_s: float) -> list:
         """A datagram that the header checks found to be one whole MAVLink 2 frame from an allowed
@@ -425,7 +333,7 @@ class InboundGuard:
         n = c.dropped[reason] = c.dropped.get(reason, 0) + 1
         self.last_reason = reason
         if n <= LOG_FIRST:
-            what = detail or (_describe_raw(raw, size) if raw is not None else _describe(msg))
+            what = detail or (describe_raw(raw, size) if raw is not None else _describe(msg))
             more = " (further drops of this kind are only counted)" if n == LOG_FIRST else ""
             self.log(f"dropped ({reason}): {what}{more}")
         if self.on_drop is not None:
@@ -549,14 +457,6 @@ def _describe(msg: Any) -> str:
 def _signed_at(msgbuf) -> int:
     """The signing timestamp of a signed frame (its 6 bytes before the 6-byte signature)."""
     return int.from_bytes(bytes(msgbuf[-12:-6]), "little")
-
-
-def _describe_raw(data, size: int) -> str:
-    """A datagram dropped unread, for the log: its length and what its header says."""
-    if len(data) >= V2_HEADER_BYTES and data[0] == V2_MAGIC:
-        msgid = data[7] | data[8] << 8 | data[9] << 16
-        return f"a {size}-byte datagram, header: msgid {msgid} from {data[5]}:{data[6]}"
-    return f"a {size}-byte datagram starting {bytes(data[:4]).hex() or '(empty)'}"
 
 
 # --------------------------------------------------------------------------------------------
