@@ -200,6 +200,7 @@ class SimBridge:
         self.sim = Simulator(self.scenario, np.random.default_rng(seed))
         self.vehicle = self.scenario.vehicle
         self.n_steps = self.scenario.steps
+        self._setpoint = tuple(float(v) for v in self.scenario.reference.setpoint_m)
         px4 = options.profile == "px4"
         self.streams = {
             MSG_HEARTBEAT: Stream("HEARTBEAT", period_steps(1.0, self.dt_us)),
@@ -501,9 +502,12 @@ class SimBridge:
         r["omega_rotor"].append(s[12:16].copy())
 
     def _diverged(self) -> bool:
-        s = self.sim.state
-        e = np.asarray(self.scenario.reference.setpoint_m) - s[0:3]
-        return bool(np.max(np.abs(e)) > DIVERGED_POSITION_M or np.max(np.abs(s[6:8])) > DIVERGED_ANGLE_RAD)
+        # plain float comparisons: this runs every step, and numpy's reductions on 3 elements cost
+        # more than the whole test (NaN compares False, as np.max of a NaN did)
+        x, y, z, _, _, _, phi, theta = self.sim.state[:8].tolist()
+        sx, sy, sz = self._setpoint
+        return (abs(sx - x) > DIVERGED_POSITION_M or abs(sy - y) > DIVERGED_POSITION_M or abs(sz - z) > DIVERGED_POSITION_M
+                or abs(phi) > DIVERGED_ANGLE_RAD or abs(theta) > DIVERGED_ANGLE_RAD)
 
     def run(self) -> int:
         """Fly the scenario; 0 = done (or stopped by a signal), 1 = diverged, 3 = no controller,

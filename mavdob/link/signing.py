@@ -79,7 +79,7 @@ class WallClockSigning:
 
     @property
     def timestamp(self) -> int:
-        now = wall_ticks(self._clock())
+        now = int((self._clock() - SIGNING_EPOCH_S) * TICKS_PER_S)  # wall_ticks, inline: read twice per message
         return self._ticks if self._ticks > now else now
 
     @timestamp.setter
