@@ -81,3 +81,11 @@ def test_fuzz_command_writes_its_report(tmp_path, capsys):
     assert [r["target"] for r in report["reports"]] == list(TARGETS)
     assert all(r["inputs"] == 300 and r["crashes"] == 0 for r in report["reports"])
     assert "crashes: 0" in capsys.readouterr().out
+
+
+def test_fuzzed_samples_reach_the_handler_one_frame_per_datagram():
+    """A sample is sent as one datagram per frame; the guard drops multi-frame datagrams unread,
+    so the sequences must be fed frame by frame to reach the control step at all."""
+    report = run_fuzz("controller", 200, np.random.default_rng(6), kinds=("sequences",))
+    assert not report.crashes and report.accepted_messages > 200  # 3 frames a sample, most intact
+

@@ -176,7 +176,8 @@ def mutate(data: bytes, other: bytes, rng: np.random.Generator) -> bytes:
     return bytes(buf)
 
 
-def generate(factory: FrameFactory, kind: str, rng: np.random.Generator) -> bytes:
+def generate(factory: FrameFactory, kind: str, rng: np.random.Generator) -> bytes | list[bytes]:
+    """One input: a datagram, or for ``sequences`` the list of a sample's datagrams."""
     if kind == "random":
         return bytes(rng.integers(0, 256, size=int(rng.integers(0, 300)), dtype=np.uint8))
     if kind == "mutated":
@@ -187,7 +188,7 @@ def generate(factory: FrameFactory, kind: str, rng: np.random.Generator) -> byte
     for frame in factory.sample(rng):
         u = rng.random()
         parts.append(frame if u < 0.8 else factory.field_fuzzed(rng) if u < 0.9 else mutate(frame, frame, rng))
-    return b"".join(parts)
+    return parts  # one datagram per frame, as the peer sends a sample (the guard drops multi-frame datagrams)
 
 
 class Harness:
@@ -218,13 +219,16 @@ class Harness:
         self.guard = self.process.guard
         self.guard.log = quiet
 
-    def feed(self, data: bytes, now_s: float | None = None) -> int:
-        """One datagram through the guard and the handler; returns how many messages were accepted.
-        Raises whatever the handler raises (a crash)."""
-        msgs = self.guard.feed(data, time.monotonic() if now_s is None else now_s, datagram=True)
-        for msg in msgs:
-            self.process.handle(msg)
-        return len(msgs)
+    def feed(self, data: bytes | list[bytes], now_s: float | None = None) -> int:
+        """One datagram (or a list of them, in order) through the guard and the handler; returns how
+        many messages were accepted.  Raises whatever the handler raises (a crash)."""
+        accepted = 0
+        for datagram in [data] if isinstance(data, (bytes, bytearray)) else data:
+            msgs = self.guard.feed(datagram, time.monotonic() if now_s is None else now_s, datagram=True)
+            for msg in msgs:
+                self.process.handle(msg)
+            accepted += len(msgs)
+        return accepted
 
 
 def run_fuzz(target: str, count: int, rng: np.random.Generator, kinds=KINDS) -> FuzzReport:
@@ -241,7 +245,8 @@ def run_fuzz(target: str, count: int, rng: np.random.Generator, kinds=KINDS) -> 
         try:
             report.accepted_messages += harness.feed(data)
         except Exception as exc:  # noqa: BLE001 - a crash is what we are looking for
-            report.crashes.append((data.hex(), f"{type(exc).__name__}: {exc}"))
+            raw = data if isinstance(data, (bytes, bytearray)) else b"".join(data)
+            report.crashes.append((raw.hex(), f"{type(exc).__name__}: {exc}"))
     report.dropped = Counter(harness.guard.counters.dropped)
     if report.dropped.get("guard_error"):
         report.crashes.append(("", f"guard_error x{report.dropped['guard_error']} (caught inside the guard)"))
