@@ -10,11 +10,16 @@ port are accepted.  A pymavlink connection string can also name a serial device,
 read or write, an executable to run, a UDP broadcast or a websocket, and none of those gets
 through.
 
+A listening end (udpin:, tcpin:) owns its port: it is bound without SO_REUSEADDR (UDP) and never
+with SO_REUSEPORT, so no other socket, of any local user, can bind the same port and take its
+datagrams; and a port already taken is refused at start-up (``PortInUse``).
+
 ``Receiver`` is each process's single way in.  It reads raw datagrams (UDP) or stream chunks (TCP)
 from the connection's socket and passes them through the process's ``guard.InboundGuard``.
 Only accepted messages come out, and they go to pymavlink's ``post_message`` (its bookkeeping
 and our --tlog hook).  It also decides which address a listening (udpin:) end answers: the sender
-of the last *accepted* message.  pymavlink alone would add every sender to its client list and
+of the last *accepted* message of the types that steer it (``guard.Profile.answer_to``).
+pymavlink alone would add every sender to its client list and
 send to all of them.  A udpout: end takes datagrams only from the address it was told to use
 (anything else is wrong_address).
 """
@@ -22,6 +27,7 @@ send to all of them.  A udpout: end takes datagrams only from the address it was
 from __future__ import annotations
 
 import collections
+import contextlib
 import errno
 import os
 import re
@@ -48,35 +54,73 @@ def open_link(connect: str, source_system: int, source_component: int) -> Any:
     os.environ["MAVLINK20"] = "1"
     from pymavlink import mavutil
 
-    if scheme == "udpin":
-        _warn_if_udp_port_taken(connect)
-    conn = mavutil.mavlink_connection(
-        connect, source_system=source_system, source_component=source_component, dialect=codec.DIALECT_NAME
-    )
+    with _exclusive_binds(mavutil):
+        try:
+            conn = mavutil.mavlink_connection(
+                connect, source_system=source_system, source_component=source_component, dialect=codec.DIALECT_NAME
+            )
+        except OSError as exc:
+            if exc.errno == errno.EADDRINUSE:
+                raise PortInUse(scheme, host, port) from None
+            raise
     if conn.mav.__class__.__module__ != codec.DIALECT.__name__:
         raise RuntimeError(f"pymavlink gave the {conn.mav.__class__.__module__} dialect, expected {codec.DIALECT.__name__}")
     return conn
 
 
-def _warn_if_udp_port_taken(connect: str) -> None:
-    """pymavlink binds udpin sockets with SO_REUSEADDR, so a second listener on the same port binds
-    silently and the two wait for each other for ever.  Probe without it and say so."""
+class PortInUse(OSError):
+    """The port a udpin:/tcpin: end would listen on is already bound by another socket."""
+
+    def __init__(self, scheme: str, host: str, port: int):
+        proto = "UDP" if scheme == "udpin" else "TCP"
+        super().__init__(errno.EADDRINUSE, f"{proto} port {host}:{port} is already in use by another socket; "
+                                           "refusing to share it (if that is the other end of this link, one "
+                                           "side must use udpout:/tcp: instead)")
+        self.scheme, self.host, self.port = scheme, host, port
+
+    def __str__(self) -> str:
+        return self.strerror
+
+
+class _ExclusiveSocket(socket.socket):
+    """A socket that never turns on SO_REUSEADDR for UDP, nor SO_REUSEPORT at all.
+
+    pymavlink's mavudp sets SO_REUSEADDR before it binds a udpin socket.  On Linux that lets any
+    later socket that also sets it bind the same address and port, by any local user, and take
+    the datagrams (issue 12, item 1).  Without it, a second bind fails with EADDRINUSE whatever
+    options the second socket sets.  SO_REUSEPORT would share the port the same way.
+    TCP keeps SO_REUSEADDR: on Linux it never lets a second socket bind a port that is
+    listening (tests/test_sockets.py checks it), and it lets a restarted tcpin: end bind while
+    connections of its previous run are still in TIME_WAIT."""
+
+    def setsockopt(self, level, option, value, *rest):
+        if level == socket.SOL_SOCKET:
+            if option == getattr(socket, "SO_REUSEPORT", None):
+                return None
+            if option == socket.SO_REUSEADDR and self.type == socket.SOCK_DGRAM:
+                return None
+        return super().setsockopt(level, option, value, *rest)
+
+
+class _SocketModule:
+    """``socket`` as mavutil sees it while a connection is made: the same, but socket() is _ExclusiveSocket."""
+
+    def __init__(self):
+        self.socket = _ExclusiveSocket
+
+    def __getattr__(self, name):
+        return getattr(socket, name)
+
+
+@contextlib.contextmanager
+def _exclusive_binds(mavutil):
+    """mavutil's sockets are made as _ExclusiveSocket for the duration (one thread makes connections)."""
+    saved = mavutil.socket
+    mavutil.socket = _SocketModule()
     try:
-        host, port = connect.split(":", 1)[1].rsplit(":", 1)
-        probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            probe.bind((host, int(port)))
-        except OSError as exc:
-            if exc.errno == errno.EADDRINUSE:
-                print(
-                    f"warning: UDP port {port} is already bound by another process; if that is the other "
-                    "end of this link, one side must use udpout: instead of udpin:",
-                    file=sys.stderr,
-                )
-        finally:
-            probe.close()
-    except ValueError:
-        pass
+        yield
+    finally:
+        mavutil.socket = saved
 
 
 def peer_known(conn: Any) -> bool:
@@ -153,6 +197,9 @@ def poll(conn: Any, timeout_s: float) -> Iterator[Any]:
 
 MAX_DATAGRAM = 65535
 READS_PER_POLL = 2000  # datagrams (or TCP chunks) read per poll at most, then back to the caller's clock
+READ_CAP = 281  # bytes copied out of a datagram: one maximum MAVLink 2 frame (guard.MAX_FRAME_BYTES) + 1
+TRUNCATING_READS = sys.platform.startswith("linux") and hasattr(socket, "MSG_TRUNC")  # recv returns the full length
+LOG_FIRST_DETAILS = 3  # wrong_address drops whose text is built (the guard logs only its first few of a kind)
 
 
 class Receiver:
@@ -171,7 +218,10 @@ class Receiver:
         self.pending: collections.deque = collections.deque()
         self.udp = hasattr(conn, "udp_server")
         self.listening = bool(getattr(conn, "udp_server", False))
-        self.peer_address: tuple | None = None  # udpin: where answers go (the last accepted sender)
+        self.peer_address: tuple | None = None  # udpin: where answers go (see _adopt)
+        self.answer_to = getattr(getattr(guard, "profile", None), "answer_to", frozenset())
+        self._buf: bytearray | None = None  # UDP: the one receive buffer (and a memoryview of it)
+        self._view: memoryview | None = None
 
     def poll(self, timeout_s: float) -> Iterator[Any]:
         if not self.pending:
@@ -195,11 +245,21 @@ class Receiver:
             self._read_tcp()
 
     def _read_udp(self) -> None:
+        """Each datagram is read into one buffer kept for the purpose (no 64 KB allocation per read),
+        at most READ_CAP bytes of it on Linux, and handed to the guard as a view of it, with its real
+        length: a datagram dropped from its header is never copied again."""
         conn, guard = self.conn, self.guard
         sock = conn.port
+        if self._buf is None:
+            self._buf = bytearray(MAX_DATAGRAM)
+            self._view = memoryview(self._buf)
+        buf, view = self._buf, self._view
+        # Linux: copy out at most one frame and a byte; MSG_TRUNC still returns the datagram's real
+        # length, so a 64 KB datagram costs a 281-byte copy and is dropped as oversized.
+        cap, flags = (READ_CAP, socket.MSG_TRUNC) if TRUNCATING_READS else (MAX_DATAGRAM, 0)
         for _ in range(READS_PER_POLL):
             try:
-                data, addr = sock.recvfrom(MAX_DATAGRAM)
+                n, addr = sock.recvfrom_into(buf, cap, flags)
             except (BlockingIOError, InterruptedError):
                 return
             except ConnectionRefusedError:  # an ICMP "port unreachable" for something we sent
@@ -208,19 +268,21 @@ class Receiver:
                 return
             now = self.clock()
             if not self.listening and addr != conn.destination_addr:
+                logged = guard.counters.dropped["wrong_address"] < LOG_FIRST_DETAILS
                 guard.drop("wrong_address", f"a datagram from {addr[0]}:{addr[1]}, not from the peer "
-                                            f"{conn.destination_addr[0]}:{conn.destination_addr[1]}")
+                                            f"{conn.destination_addr[0]}:{conn.destination_addr[1]}" if logged else "")
                 continue
-            msgs = guard.feed(data, now, datagram=True)
+            msgs = guard.feed(view[:min(n, cap)], now, datagram=True, size=n)
             if msgs:
-                if self.listening:
+                if self.listening and (self.peer_address is None or msgs[-1].get_type() in self.answer_to):
                     self._adopt(addr)
                 for m in msgs:
                     conn.post_message(m)
                 self.pending.extend(msgs)
 
     def _adopt(self, addr: tuple) -> None:
-        """udpin: answer the sender of the last accepted message, and only it."""
+        """udpin: answer this address, and only it: the sender of the first accepted message, then of
+        the last accepted one of the profile's ``answer_to`` types (the controller: HIL_SENSOR)."""
         conn = self.conn
         if self.peer_address != addr:
             if self.peer_address is not None:
