@@ -18,7 +18,7 @@ from mavdob.params import ControllerParams, Gains, VehicleParams
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 AXES = ("x", "y", "z", "phi", "theta", "psi")
-OBSERVER_NAMES = ("none", "conventional", "proposed", "conventional-matched")
+OBSERVER_NAMES = ("none", "conventional", "proposed", "conventional-matched", "type2", "internal-model")
 
 
 class ConfigError(ValueError):
@@ -140,6 +140,10 @@ class ObserverSpec:
     is chosen so that Q is as close to 1 as possible there (``filters.design_bank``).
     conventional-matched: Q = g/(s+g) with g equal to the proposed Q's high-frequency asymptote
     (the same noise gain at high frequency), capped at ``matched_cutoff_max``.
+    type2: Q = (2 tau s + 1)/(tau s + 1)^2 with the same high-frequency asymptote (and cap).
+    internal-model: designed in discrete time at the control rate; its sensitivity has zeros on the
+    unit circle at z = 1 and at each of ``internal_model_harmonics_hz``, each notch about
+    ``internal_model_bandwidth_rad_s`` wide (``filters.notch_sensitivity``).
     """
 
     conventional_cutoff: Axes6 = Axes6(5.0, 5.0, 30.0, 30.0, 30.0, 30.0)
@@ -147,6 +151,8 @@ class ObserverSpec:
     proposed_g0: Axes6 = Axes6(5.0, 5.0, 30.0, 30.0, 30.0, 30.0)
     proposed_harmonics_hz: HarmonicsSpec = HarmonicsSpec()
     matched_cutoff_max: Axes6 = Axes6(1e9, 1e9, 1e9, 1e9, 1e9, 1e9)
+    internal_model_harmonics_hz: HarmonicsSpec = HarmonicsSpec()
+    internal_model_bandwidth_rad_s: Axes6 = Axes6(5.0, 5.0, 30.0, 30.0, 30.0, 30.0)
     discretisation: str = _f("bilinear", choices=("bilinear", "zoh", "foh"))
 
 

@@ -19,6 +19,7 @@ harmonics together (``design_bank``), which the paper leaves open.
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -200,6 +201,9 @@ class DiscreteFilter:
     def reset(self) -> None:
         self.x[:] = 0.0
 
+    def as_system(self) -> "DiscreteStateSpace":
+        return DiscreteStateSpace(self.Ad, self.Bd, self.Cd, self.Dd, self.dt_s)
+
     def step(self, u: np.ndarray) -> np.ndarray:
         """Advance one sample with input u; returns y[k] = Cd x[k] + Dd u[k]."""
         y = np.empty(self.Cd.shape[0])
@@ -215,11 +219,68 @@ class DiscreteFilter:
         )
 
 
-def stack(systems) -> StateSpace:
-    """Block-diagonal MIMO system from independent systems (inputs and outputs concatenated)."""
-    return StateSpace(
-        block_diag(*[s.A for s in systems]),
-        block_diag(*[s.B for s in systems]),
-        block_diag(*[s.C for s in systems]),
-        block_diag(*[s.D for s in systems]),
-    )
+def type2_q(k_rad_s: float) -> StateSpace:
+    """Type-2 Q(s) = (2 tau s + 1) / (tau s + 1)^2 with tau = 2/K, so that Q ~ K/s at high frequency.
+
+    1 - Q = tau^2 s^2 / (tau s + 1)^2 has the double zero at s = 0 that eq. (18)-(19) gives the
+    proposed Q, with none of the bank: the plain baseline for it.  It is eq. (18) with
+    g = g0 = K/2 and no bands (g/(s+g) + s g/(s+g)^2 = (2 g s + g^2)/(s+g)^2)."""
+    if not k_rad_s > 0:
+        raise ValueError(f"high-frequency gain must be > 0 rad/s, got {k_rad_s}")
+    return proposed_q(k_rad_s / 2.0, k_rad_s / 2.0, ())
+
+
+@dataclass(frozen=True)
+class DiscreteStateSpace:
+    """A discrete linear system x[k+1] = A x[k] + B u[k], y[k] = C x[k] + D u[k] at period dt_s."""
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    dt_s: float
+
+    def freqresp(self, w_rad_s, out: int = 0, inp: int = 0) -> np.ndarray:
+        """Frequency response at z = exp(j w dt) (w in rad/s)."""
+        z = np.exp(1j * np.atleast_1d(np.asarray(w_rad_s, dtype=float)) * self.dt_s)
+        n = self.A.shape[0]
+        return np.array([self.C[out] @ np.linalg.solve(zi * np.eye(n) - self.A, self.B[:, inp]) + self.D[out, inp]
+                         for zi in z])
+
+
+def notch_sensitivity(harmonics_hz, bandwidth_rad_s: float, dt_s: float) -> DiscreteStateSpace:
+    """The internal model S_d(z) = prod_i N_i(z) / N_i(z / rho), rho = exp(-bandwidth dt).
+
+    N_0 = 1 - z^-1 (a zero at z = 1: constant disturbances, the unit DC gain every Q here has) and
+    N_i = 1 - 2 cos(w_i dt) z^-1 + z^-2 for each harmonic w_i (a pair of zeros on the unit circle at
+    exp(+-j w_i dt)).  The poles are the zeros pulled inwards to radius rho: S_d is 1 away from the
+    harmonics, and each notch is about ``bandwidth_rad_s`` wide at -3 dB: the constrained
+    pole-zero notch of A. Nehorai, "A minimal parameter adaptive notch filter with constrained poles
+    and zeros", IEEE Trans. ASSP 33(4), 1985.  Built as a cascade of first- and
+    second-order sections in state space: a product polynomial with ten roots within 0.2 rad of
+    z = 1 would lose the zeros to rounding.
+    """
+    if not bandwidth_rad_s > 0:
+        raise ValueError(f"notch bandwidth must be > 0 rad/s, got {bandwidth_rad_s}")
+    rho = math.exp(-bandwidth_rad_s * dt_s)
+    sections = [([1.0, -1.0], [1.0, -rho])]
+    for f in sorted(harmonics_hz):
+        c = math.cos(2.0 * math.pi * f * dt_s)
+        if not f * dt_s < 0.5:
+            raise ValueError(f"harmonic {f} Hz is at or above the Nyquist frequency of {0.5 / dt_s:g} Hz")
+        sections.append(([1.0, -2.0 * c, 1.0], [1.0, -2.0 * rho * c, rho * rho]))
+    # The algebra of a cascade is the same in discrete time: ``series`` on the (A, B, C, D) of each section.
+    cascade = functools.reduce(series, (StateSpace(*signal.tf2ss(num, den)) for num, den in sections))
+    A, B, C, D = cascade.A, cascade.B, cascade.C, cascade.D
+    return DiscreteStateSpace(A, B, C, D, dt_s)
+
+
+def internal_model_q(harmonics_hz, bandwidth_rad_s: float, dt_s: float) -> DiscreteStateSpace:
+    """Q_d(z) = z (1 - S_d(z)), so that 1 - z^-1 Q_d = S_d exactly (``notch_sensitivity``).
+
+    S_d's leading coefficient is 1, so 1 - S_d = -C (zI - A)^-1 B is strictly proper and
+    Q_d = z (1 - S_d) is proper: (A, B, -C A, -C B)."""
+    s = notch_sensitivity(harmonics_hz, bandwidth_rad_s, dt_s)
+    if not np.allclose(s.D, 1.0):
+        raise AssertionError("S_d must start with 1")
+    return DiscreteStateSpace(s.A, s.B, -s.C @ s.A, -s.C @ s.B, dt_s)

@@ -10,33 +10,41 @@ VbDOB (eq. 33):      tau_hat = s Q(s) [ omega ] - Q(s) [ U / I ]   (s Q(s) is pr
 mu and U are the commands applied during the previous control period, which is what produced
 the acceleration and rate measured now, so there is no algebraic loop.
 
-Observer kinds: "none", "conventional", "proposed" and "conventional-matched" (see ObserverSpec).
+Observer kinds: "none", "conventional", "proposed", "conventional-matched", "type2" (continuous Q,
+discretised) and "internal-model" (designed in discrete time, delay included); see ObserverSpec.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from scipy.linalg import block_diag
 
 from mavdob.config import OBSERVER_NAMES, ObserverSpec
 from mavdob.control.filters import (
     DiscreteFilter,
+    DiscreteStateSpace,
     StateSpace,
     conventional_q,
     design_bank,
     high_frequency_gain,
+    internal_model_q,
+    notch_sensitivity,
     proposed_q,
-    stack,
+    type2_q,
 )
 
 POSITION_AXES = ("x", "y", "z")
 ATTITUDE_AXES = ("phi", "theta", "psi")
+# Observers whose Q is designed in continuous time and discretised; "internal-model" is designed
+# in discrete time with the loop's one-period delay.
+CONTINUOUS_KINDS = ("conventional", "proposed", "conventional-matched", "type2")
 
 
 def q_filter(kind: str, spec: ObserverSpec, axis: str) -> StateSpace | None:
-    """The continuous Q(s) of one axis for an observer kind; None for "none"."""
+    """The continuous Q(s) of one axis; None for "none" and for "internal-model" (discrete only)."""
     if kind not in OBSERVER_NAMES:
         raise ValueError(f"unknown observer {kind!r} (allowed: {', '.join(OBSERVER_NAMES)})")
-    if kind == "none":
+    if kind not in CONTINUOUS_KINDS:
         return None
     if kind == "conventional":
         return conventional_q(getattr(spec.conventional_cutoff, axis))
@@ -46,7 +54,68 @@ def q_filter(kind: str, spec: ObserverSpec, axis: str) -> StateSpace | None:
     q = proposed_q(g, g0, bands)
     if kind == "proposed":
         return q
-    return conventional_q(min(high_frequency_gain(q), getattr(spec.matched_cutoff_max, axis)))
+    k = min(high_frequency_gain(q), getattr(spec.matched_cutoff_max, axis))
+    return conventional_q(k) if kind == "conventional-matched" else type2_q(k)
+
+
+def _discretise(sys: StateSpace, dt_s: float, method: str) -> DiscreteStateSpace:
+    return DiscreteFilter.from_continuous(sys, dt_s, method).as_system()
+
+
+def _internal_model(spec: ObserverSpec, axis: str, dt_s: float) -> tuple:
+    return (getattr(spec.internal_model_harmonics_hz, axis), getattr(spec.internal_model_bandwidth_rad_s, axis), dt_s)
+
+
+def acceleration_dob_axis(kind: str, spec: ObserverSpec, axis: str, dt_s: float) -> DiscreteStateSpace | None:
+    """One axis of the AbDOB (eq. 26) at period dt: F_hat = G(z) [a_measured - mu_applied].
+
+    Continuous kinds: G = Q discretised.  internal-model: the accelerometer at t_k sees d(t_k)
+    itself (no delay), while mu_k acts on the mean of d over [t_k, t_k+1], which leads d(t_k) by
+    half a period.  G = (1 + z)/2 (1 - S_d(z)) is 1 - S_d (unit gain, zero phase at each
+    harmonic) advanced by half a sample: at a harmonic, G = exp(j w dt/2) cos(w dt/2), within
+    (w dt)^2/12 of the period mean (0.8 % at 50 Hz and 1 kHz)."""
+    if kind == "internal-model":
+        s = notch_sensitivity(*_internal_model(spec, axis, dt_s))
+        n = s.A.shape[0]
+        return DiscreteStateSpace(s.A, s.B, -s.C @ (np.eye(n) + s.A) / 2.0, -s.C @ s.B / 2.0, dt_s)
+    q = q_filter(kind, spec, axis)
+    return None if q is None else _discretise(q, dt_s, spec.discretisation)
+
+
+def velocity_dob_axis(kind: str, spec: ObserverSpec, axis: str, dt_s: float) -> DiscreteStateSpace | None:
+    """One axis of the VbDOB (eq. 33) at period dt: inputs (omega_k, U_{k-1}/I), output tau_hat_k.
+
+    Continuous kinds: eq. (33), [s Q(s), -Q(s)] discretised (``velocity_dob_system``).
+
+    internal-model: with the input held over each period (zero-order hold), the nominal plant
+    omega' = U/I + d gives exactly omega_k - omega_{k-1} = dt (U_{k-1}/I + dbar_{k-1}), dbar being
+    the mean of d over the period.  So e_k = (omega_k - omega_{k-1})/dt - U_{k-1}/I = dbar_{k-1}
+    = z^-1 dbar_k: the raw estimate is one period late.  tau_hat = Q_d(z) e with
+    Q_d = z (1 - S_d) (``filters.internal_model_q``) leaves the plant the residual
+    dbar - z^-1 Q_d dbar = S_d dbar, which is zero at every harmonic, whatever the feedback
+    loop does (the estimate does not depend on U on the nominal plant).  State: (omega_{k-1}, Q_d's).
+    """
+    if kind == "internal-model":
+        q = internal_model_q(*_internal_model(spec, axis, dt_s))
+        n = q.A.shape[0]
+        bq, dq = q.B[:, 0], float(q.D[0, 0])
+        A = np.zeros((n + 1, n + 1))
+        A[1:, 0], A[1:, 1:] = -bq / dt_s, q.A
+        B = np.zeros((n + 1, 2))
+        B[0, 0], B[1:, 0], B[1:, 1] = 1.0, bq / dt_s, -bq
+        C = np.hstack([[[-dq / dt_s]], q.C])
+        D = np.array([[dq / dt_s, -dq]])
+        return DiscreteStateSpace(A, B, C, D, dt_s)
+    q = q_filter(kind, spec, axis)
+    return None if q is None else _discretise(velocity_dob_system(q), dt_s, spec.discretisation)
+
+
+def stacked_filter(systems: list[DiscreteStateSpace], input_order=None) -> DiscreteFilter:
+    """One streaming filter for independent axes (inputs and outputs concatenated, then reordered)."""
+    A, B, C, D = (block_diag(*[getattr(s, m) for s in systems]) for m in "ABCD")
+    if input_order is not None:
+        B, D = B[:, input_order], D[:, input_order]
+    return DiscreteFilter(A, B, C, D, systems[0].dt_s)
 
 
 class AccelerationDOB:
@@ -54,8 +123,8 @@ class AccelerationDOB:
 
     def __init__(self, kind: str, spec: ObserverSpec, dt_s: float):
         self.kind = kind
-        qs = [q_filter(kind, spec, a) for a in POSITION_AXES]
-        self.filter = None if qs[0] is None else DiscreteFilter.from_continuous(stack(qs), dt_s, spec.discretisation)
+        systems = [acceleration_dob_axis(kind, spec, a, dt_s) for a in POSITION_AXES]
+        self.filter = None if systems[0] is None else stacked_filter(systems)
         self.estimate_m_s2 = np.zeros(3)
 
     def update(self, accel_world_m_s2: np.ndarray, mu_applied_m_s2: np.ndarray) -> np.ndarray:
@@ -81,17 +150,10 @@ class VelocityDOB:
 
     def __init__(self, kind: str, spec: ObserverSpec, dt_s: float):
         self.kind = kind
-        qs = [q_filter(kind, spec, a) for a in ATTITUDE_AXES]
-        if qs[0] is None:
-            self.filter = None
-        else:
-            sys = stack([velocity_dob_system(q) for q in qs])
-            # Reorder inputs from (p, U2/Ixx, q, U3/Iyy, r, U4/Izz) to (p, q, r, U2/Ixx, U3/Iyy, U4/Izz).
-            order = [0, 2, 4, 1, 3, 5]
-            sys = StateSpace(sys.A, sys.B[:, order], sys.C, sys.D[:, order])
-            self.filter = DiscreteFilter.from_continuous(sys, dt_s, spec.discretisation)
+        systems = [velocity_dob_axis(kind, spec, a, dt_s) for a in ATTITUDE_AXES]
+        # Inputs from (p, U2/Ixx, q, U3/Iyy, r, U4/Izz) to (p, q, r, U2/Ixx, U3/Iyy, U4/Izz).
+        self.filter = None if systems[0] is None else stacked_filter(systems, [0, 2, 4, 1, 3, 5])
         self.estimate_rad_s2 = np.zeros(3)
-
     def update(self, omega_body_rad_s: np.ndarray, angular_accel_cmd_rad_s2: np.ndarray) -> np.ndarray:
         """One sample: measured body rates and the applied (U2/Ixx, U3/Iyy, U4/Izz) of the last period."""
         if self.filter is not None:

@@ -31,6 +31,9 @@ PAPER_TABLE2 = {
     },
 }
 ERROR_CHANNELS = (("x", "m"), ("y", "m"), ("z", "m"), ("phi", "deg"), ("theta", "deg"), ("psi", "deg"))
+# The disturbance estimates: F_hat (m/s^2) and tau_hat (rad/s^2), the columns of RunResult.estimate.
+ESTIMATE_CHANNELS = (("x", "m_s2"), ("y", "m_s2"), ("z", "m_s2"), ("phi", "rad_s2"), ("theta", "rad_s2"),
+                     ("psi", "rad_s2"))
 METRIC_KEYS = tuple(f"{kind}_{axis}_{unit}" for axis, unit in ERROR_CHANNELS for kind in ("rms", "max"))
 # A run whose position error passes this, or whose attitude passes 90 deg, has left hover for good.
 DIVERGED_POSITION_M = 100.0
@@ -158,9 +161,35 @@ def summarize_errors(t_s, error, saturated, settle_time_s: float, diverged_at_s:
     return out
 
 
-def summarize(result: RunResult, settle_time_s: float) -> dict:
-    """Table II entries of one in-process run (see ``summarize_errors``)."""
-    return summarize_errors(result.t_s, result.error, result.saturated, settle_time_s, result.diverged_at_s)
+def summarize(result: RunResult, settle_time_s: float, harmonics_hz: dict | None = None) -> dict:
+    """Table II entries of one in-process run (see ``summarize_errors``), and with ``harmonics_hz``
+    (axis -> frequencies) the noise of each disturbance estimate (``estimate_noise``)."""
+    out = summarize_errors(result.t_s, result.error, result.saturated, settle_time_s, result.diverged_at_s)
+    if harmonics_hz is not None and out["status"] != "diverged":
+        for i, (axis, unit) in enumerate(ESTIMATE_CHANNELS):
+            out[f"noise_{axis}_{unit}"] = estimate_noise(result.t_s, result.estimate[:, i], harmonics_hz[axis],
+                                                         settle_time_s)
+    return out
+
+
+def estimate_noise(t_s: np.ndarray, estimate: np.ndarray, harmonics_hz, since_s: float) -> float | None:
+    """RMS of what a disturbance estimate holds besides a constant and the disturbance's own
+    harmonics, over t >= since_s: the residual of a least-squares fit of 1, sin(w t), cos(w t) at
+    every harmonic.  It is the sensor noise (and any transient) the observer feeds into the
+    control, whatever its gain at the harmonics (units of the estimate)."""
+    sel = t_s >= since_s
+    t, y = t_s[sel], estimate[sel]
+    if t.size == 0:
+        return None
+    w = 2.0 * np.pi * np.asarray(harmonics_hz, dtype=float)
+    basis = np.column_stack([np.ones_like(t), *np.sin(np.outer(t, w)).T, *np.cos(np.outer(t, w)).T])
+    coef, *_ = np.linalg.lstsq(basis, y, rcond=None)
+    return float(np.sqrt(np.mean((y - basis @ coef) ** 2)))
+
+
+def disturbance_harmonics(scenario: Scenario) -> dict[str, tuple[float, ...]]:
+    """Axis -> the scenario's disturbance frequencies (Hz) on that axis."""
+    return {axis: scenario.disturbance.harmonics_hz(axis) for axis, _ in ESTIMATE_CHANNELS}
 
 
 def table2(scenario: Scenario, observers, runner=run_inprocess) -> dict:
@@ -169,7 +198,8 @@ def table2(scenario: Scenario, observers, runner=run_inprocess) -> dict:
     return {
         "scenario": scenario.name,
         "settle_time_s": scenario.settle_time_s,
-        "observers": {obs: summarize(r, scenario.settle_time_s) for obs, r in results.items()},
+        "observers": {obs: summarize(r, scenario.settle_time_s, disturbance_harmonics(scenario))
+                      for obs, r in results.items()},
     }, results
 
 
@@ -184,7 +214,8 @@ def _cell(summary: dict, key: str) -> str:
 def format_table2(table: dict, paper: bool = True) -> str:
     """Table II's layout: one row per criterion, the paper's numbers beside ours."""
     observers = list(table["observers"])
-    labels = {"none": "none", "conventional": "conv", "proposed": "prop", "conventional-matched": "conv-match"}
+    labels = {"none": "none", "conventional": "conv", "proposed": "prop", "conventional-matched": "conv-match",
+              "internal-model": "int-model"}
     head = ["criterion"] + (["paper DOB", "paper prop"] if paper else [])
     head += [labels.get(o, o) for o in observers] + [f"{labels.get(o, o)} t>{table['settle_time_s']:g}s" for o in observers]
     rows = [head]
@@ -196,6 +227,15 @@ def format_table2(table: dict, paper: bool = True) -> str:
             row += [f"{PAPER_TABLE2['conventional'][key]:.4g}", f"{PAPER_TABLE2['proposed'][key]:.4g}"]
         row += [_cell(table["observers"][o], key) for o in observers]
         row += [_cell(table["observers"][o], key + "_settled") for o in observers]
+        rows.append(row)
+    # The estimates' noise (settled only): in the settled columns, blank elsewhere.
+    for axis, unit in ESTIMATE_CHANNELS:
+        key = f"noise_{axis}_{unit}"
+        if not any(key in s for s in table["observers"].values()):
+            continue
+        row = [f"noise {'F' if unit == 'm_s2' else 'tau'}_hat_{axis} ({unit.replace('_s2', '/s^2')})"]
+        row += [""] * ((2 if paper else 0) + len(observers))
+        row += ["-" if key not in table["observers"][o] else _cell(table["observers"][o], key) for o in observers]
         rows.append(row)
     widths = [max(len(r[i]) for r in rows) for i in range(len(head))]
     lines = ["  ".join(c.rjust(w) if j else c.ljust(w) for j, (c, w) in enumerate(zip(r, widths))) for r in rows]
