@@ -14,6 +14,7 @@ import sys
 
 COMMANDS = {
     "table2": ("mavdob.commands.table2", 'fly a scenario in-process with each observer and print Table II'),
+    "analyze": ("mavdob.commands.analyze", "each observer's sensitivity at the disturbance harmonics, noise gain and margins, in the sampled loop"),
     "controller": ("mavdob.commands.controller", 'run the controller as a MAVLink HIL autopilot: HIL_SENSOR in, HIL_ACTUATOR_CONTROLS out'),
     "fly": ("mavdob.commands.fly", 'fly a scenario with simulator and controller as two processes over MAVLink and print Table II'),
     "replay": ("mavdob.commands.replay", "replay a MAVLink capture (.tlog): re-run the controller on our own link, or the observers on an autopilot's"),

@@ -33,7 +33,7 @@ def run(args) -> int:
     scenario = scenario_from_args(args.scenario, args.duration, "mavdob table2")
     if scenario is None:
         return 2
-    table, results = table2(scenario, args.observers)
+    table, results = table2(scenario, args.observers, estimate_noise=True)
     print(format_table2(table))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

@@ -212,11 +212,7 @@ class DiscreteFilter:
 
     def freqresp(self, w_rad_s, out: int = 0, inp: int = 0) -> np.ndarray:
         """Frequency response from input ``inp`` to output ``out`` at w (rad/s)."""
-        z = np.exp(1j * np.atleast_1d(np.asarray(w_rad_s, dtype=float)) * self.dt_s)
-        n = self.Ad.shape[0]
-        return np.array(
-            [self.Cd[out] @ np.linalg.solve(zi * np.eye(n) - self.Ad, self.Bd[:, inp]) + self.Dd[out, inp] for zi in z]
-        )
+        return self.as_system().freqresp(w_rad_s, out, inp)
 
 
 def type2_q(k_rad_s: float) -> StateSpace:

@@ -7,6 +7,7 @@ the (command-filtered) desired angles the controller used at that sample.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -161,45 +162,36 @@ def summarize_errors(t_s, error, saturated, settle_time_s: float, diverged_at_s:
     return out
 
 
-def summarize(result: RunResult, settle_time_s: float, harmonics_hz: dict | None = None) -> dict:
-    """Table II entries of one in-process run (see ``summarize_errors``), and with ``harmonics_hz``
-    (axis -> frequencies) the noise of each disturbance estimate (``estimate_noise``)."""
+def summarize(result: RunResult, settle_time_s: float, quiet: RunResult | None = None) -> dict:
+    """Table II entries of one in-process run (see ``summarize_errors``).  With ``quiet``, the same
+    scenario and seed flown without the disturbance, also the noise of each disturbance estimate:
+    its standard deviation there over t >= settle_time_s, under noise_<axis>_<unit> (the sensor
+    noise the observer feeds into the control; with the disturbance on, the estimate also holds
+    the couplings' responses, which are not noise)."""
     out = summarize_errors(result.t_s, result.error, result.saturated, settle_time_s, result.diverged_at_s)
-    if harmonics_hz is not None and out["status"] != "diverged":
+    if quiet is not None and quiet.diverged_at_s is None:
+        sel = quiet.t_s >= settle_time_s
         for i, (axis, unit) in enumerate(ESTIMATE_CHANNELS):
-            out[f"noise_{axis}_{unit}"] = estimate_noise(result.t_s, result.estimate[:, i], harmonics_hz[axis],
-                                                         settle_time_s)
+            out[f"noise_{axis}_{unit}"] = float(np.std(quiet.estimate[sel, i])) if sel.any() else None
     return out
 
 
-def estimate_noise(t_s: np.ndarray, estimate: np.ndarray, harmonics_hz, since_s: float) -> float | None:
-    """RMS of what a disturbance estimate holds besides a constant and the disturbance's own
-    harmonics, over t >= since_s: the residual of a least-squares fit of 1, sin(w t), cos(w t) at
-    every harmonic.  It is the sensor noise (and any transient) the observer feeds into the
-    control, whatever its gain at the harmonics (units of the estimate)."""
-    sel = t_s >= since_s
-    t, y = t_s[sel], estimate[sel]
-    if t.size == 0:
-        return None
-    w = 2.0 * np.pi * np.asarray(harmonics_hz, dtype=float)
-    basis = np.column_stack([np.ones_like(t), *np.sin(np.outer(t, w)).T, *np.cos(np.outer(t, w)).T])
-    coef, *_ = np.linalg.lstsq(basis, y, rcond=None)
-    return float(np.sqrt(np.mean((y - basis @ coef) ** 2)))
+def without_disturbance(scenario: Scenario) -> Scenario:
+    """The same scenario (vehicle, noise, seed) with every disturbance scaled to zero."""
+    return dataclasses.replace(scenario, disturbance=dataclasses.replace(scenario.disturbance, scale=0.0))
 
 
-def disturbance_harmonics(scenario: Scenario) -> dict[str, tuple[float, ...]]:
-    """Axis -> the scenario's disturbance frequencies (Hz) on that axis."""
-    return {axis: scenario.disturbance.harmonics_hz(axis) for axis, _ in ESTIMATE_CHANNELS}
+def table2(scenario: Scenario, observers, runner=run_inprocess, estimate_noise: bool = False) -> dict:
+    """Run every observer on the same scenario (same seed: the same noise) -> the Table II JSON.
 
-
-def table2(scenario: Scenario, observers, runner=run_inprocess) -> dict:
-    """Run every observer on the same scenario (same seed: the same noise) -> the Table II JSON."""
+    ``estimate_noise``: also fly each observer in process without the disturbance, for the
+    estimates' noise rows (``summarize``)."""
     results = {obs: runner(scenario, obs) for obs in observers}
+    quiet = {obs: run_inprocess(without_disturbance(scenario), obs) if estimate_noise else None for obs in observers}
     return {
         "scenario": scenario.name,
         "settle_time_s": scenario.settle_time_s,
-        "observers": {obs: summarize(r, scenario.settle_time_s, disturbance_harmonics(scenario))
-                      for obs, r in results.items()},
+        "observers": {obs: summarize(r, scenario.settle_time_s, quiet[obs]) for obs, r in results.items()},
     }, results
 
 

@@ -42,8 +42,10 @@ OBSERVER_STYLE = {  # colour, legend label
     "conventional": ("tab:green", "DOB"),
     "conventional-matched": ("tab:purple", "DOB, matched noise gain"),
     "none": ("0.45", "no DOB"),
+    "type2": ("tab:orange", "type-2 DOB, matched noise gain"),
+    "internal-model": ("black", "internal-model DOB (discrete)"),
 }
-SPARE_COLOURS = ("tab:orange", "tab:brown", "tab:pink", "tab:olive", "tab:cyan")
+SPARE_COLOURS = ("tab:brown", "tab:pink", "tab:olive", "tab:cyan")
 SYMBOL = {"x": "X", "y": "Y", "z": "Z", "phi": r"\phi", "theta": r"\theta", "psi": r"\psi"}
 ESTIMATE_ZOOM_S = 0.5  # the right-hand column of the estimate figures: the last half second
 
@@ -201,6 +203,37 @@ def _bode_figure(scenario: Scenario, kinds, axis: str, colours) -> Figure:
     bottom.set_xlabel("frequency (Hz), up to the control loop's Nyquist frequency")
     top.legend(loc="lower left", fontsize="small")
     return fig
+
+
+def write_sensitivity_figures(scenario: Scenario, analysis: dict, folder) -> list[Path]:
+    """sensitivity_<axis>.png: |S_eff| of every observer in the sampled loop (``studies.analysis``),
+    log-log up to Nyquist, with its value at each disturbance harmonic marked."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    colours = _colours(analysis)
+    paths = []
+    for axis in next(iter(analysis.values())):
+        fig = Figure(figsize=(9, 5), layout="constrained")
+        FigureCanvasAgg(fig)
+        ax = fig.subplots()
+        fig.suptitle(f"Effective sensitivity of axis ${SYMBOL[axis]}$ ({scenario.name}, "
+                     f"{scenario.control_rate_hz:g} Hz, one-period delay): disturbance let through")
+        for obs, axes in analysis.items():
+            a = axes[axis]
+            label = OBSERVER_STYLE.get(obs, (None, obs))[1]
+            ax.loglog(a.curve_hz, np.maximum(a.curve, 1e-6), color=colours[obs], lw=1.3, label=label)
+            ax.loglog(a.harmonics_hz, np.maximum(a.sensitivity, 1e-6), "o", color=colours[obs], ms=5)
+        for i, f in enumerate(a.harmonics_hz):
+            ax.axvline(f, color="0.35", ls="--", lw=0.8, label="disturbance harmonics" if i == 0 else None)
+        ax.set_ylim(1e-6, None)
+        ax.grid(True, which="both", alpha=0.3)
+        ax.set_xlabel("frequency (Hz), up to Nyquist")
+        ax.set_ylabel("|S_eff| (floored at 1e-6)")
+        ax.legend(loc="lower right", fontsize="small")
+        path = folder / f"sensitivity_{axis}.png"
+        fig.savefig(path, dpi=DPI)
+        paths.append(path)
+    return paths
 
 
 # --- helpers -----------------------------------------------------------------------------------
