@@ -7,8 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from mavdob.commands.common import parse_observers, scenario_from_args
-from mavdob.config import OBSERVER_NAMES
+from mavdob.commands.common import add_scenario_and_observers, scenario_from_args
 
 HELP = "each observer's sensitivity at the disturbance harmonics, noise gain and margins, in the sampled loop"
 EXAMPLE = """examples:
@@ -19,9 +18,7 @@ EXAMPLE = """examples:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--scenario", default="paper", help="built-in name (paper, realistic, ...) or a TOML file (default: paper)")
-    p.add_argument("--observers", type=parse_observers, default=list(OBSERVER_NAMES),
-                   help=f"comma-separated subset of {','.join(OBSERVER_NAMES)} (default: all)")
+    add_scenario_and_observers(p)
     p.add_argument("--json", type=Path, help="write the analysis as JSON here")
     p.add_argument("--plots", type=Path, help="write the sensitivity curves as PNG to this folder (needs matplotlib)")
 

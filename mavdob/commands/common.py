@@ -41,3 +41,10 @@ def scenario_from_args(name_or_path: str, duration_s: float | None, prog: str) -
     if duration_s:
         scenario = dataclasses.replace(scenario, duration_s=duration_s)
     return scenario
+
+
+def add_scenario_and_observers(p: argparse.ArgumentParser) -> None:
+    """--scenario (default paper) and --observers (default all), as the study commands take them."""
+    p.add_argument("--scenario", default="paper", help="built-in name (paper, realistic, ...) or a TOML file (default: paper)")
+    p.add_argument("--observers", type=parse_observers, default=list(OBSERVER_NAMES),
+                   help=f"comma-separated subset of {','.join(OBSERVER_NAMES)} (default: all)")
