@@ -8,13 +8,17 @@ from mavdob.control.filters import (
     conventional_q,
     design_bank,
     high_frequency_gain,
+    internal_model_q,
+    notch_sensitivity,
     proposed_q,
     proposed_q_response,
+    type2_q,
 )
 
 DT = 1e-3
 NYQUIST = np.pi / DT
 ATTITUDE_HARMONICS_HZ = (5.0, 10.0, 15.0, 20.0, 25.0)
+ONE_RAD_S_HZ = 1.0 / (2.0 * np.pi)  # the sin(t) term of eq. (47)
 
 
 def paper_attitude_q():
@@ -83,3 +87,71 @@ def test_proposed_q_is_near_unity_at_the_harmonics_and_conventional_is_not():
     assert np.all(np.abs(1 - hq) <= 0.25)
     assert np.all(np.abs(np.degrees(np.angle(hq))) <= 15.0)
     assert np.all(np.abs(1 - hc) >= 0.7)
+
+
+def test_the_bank_is_what_makes_the_proposed_q_wide():
+    """Eq. (19)'s bank raises the high-frequency gain from g + g0 = 60 rad/s to over 600 rad/s (the
+    least-squares design widens the last band to its bound): without the bank Q is a 60 rad/s Q."""
+    q, _ = paper_attitude_q()
+    assert high_frequency_gain(q) > 600.0
+    assert high_frequency_gain(proposed_q(30.0, 30.0, ())) == pytest.approx(60.0)
+
+
+def test_type2_q_is_the_proposed_structure_without_a_bank_and_has_the_asked_asymptote():
+    k = 668.0
+    q = type2_q(k)
+    assert high_frequency_gain(q) == pytest.approx(k)
+    w = np.logspace(-1, 4, 100)
+    tau = 2.0 / k
+    s = 1j * w
+    assert np.allclose(q.freqresp(w), (2 * tau * s + 1) / (tau * s + 1) ** 2, rtol=1e-9)
+    # 1 - Q has a double zero at s = 0, as eq. (18)'s: |1 - Q| falls 40 dB per decade.
+    assert abs(1 - q.freqresp(0.1)[0]) / abs(1 - q.freqresp(1.0)[0]) == pytest.approx(0.01, rel=1e-3)
+
+
+HARMONICS = (ONE_RAD_S_HZ, *ATTITUDE_HARMONICS_HZ)
+
+
+@pytest.mark.parametrize("dt", [1e-3, 4e-3])
+def test_internal_model_sensitivity_is_zero_at_every_harmonic_and_pays_for_it_elsewhere(dt):
+    """S_d(z) of the discrete internal model, evaluated on the unit circle z = exp(j w dt)."""
+    s = notch_sensitivity(HARMONICS, 20.0, dt)
+    w = 2 * np.pi * np.array(HARMONICS)
+    assert np.all(np.abs(s.freqresp(w)) < 1e-9)
+    assert abs(s.freqresp([0.0])[0]) < 1e-12  # the zero at z = 1: constant disturbances too
+    # Bode's sensitivity integral in discrete time (Jensen's formula; S_d is monic, no zero or pole
+    # outside the unit circle): the mean of ln|S_d| over the circle is 0.  What the notches take
+    # is given back between and above them: the "waterbed".
+    theta = np.linspace(-np.pi, np.pi, 200001)[:-1] + np.pi / 200000
+    log_mag = np.log(np.abs(s.freqresp(theta / dt)))
+    assert np.mean(log_mag) == pytest.approx(0.0, abs=1e-3)
+    assert np.abs(s.freqresp([np.pi / dt])[0]) > 1.0
+    assert np.max(np.abs(np.linalg.eigvals(s.A))) == pytest.approx(np.exp(-20.0 * dt))
+
+
+@pytest.mark.parametrize("dt", [1e-3, 4e-3])
+def test_internal_model_q_has_the_one_period_delay_designed_in(dt):
+    """1 - z^-1 Q_d(z) = S_d(z) on the whole unit circle, so Q_d z^-1 = 1 at each harmonic."""
+    s = notch_sensitivity(HARMONICS, 20.0, dt)
+    q = internal_model_q(HARMONICS, 20.0, dt)
+    w = np.linspace(0.0, 0.999 * np.pi / dt, 500)
+    z_inv = np.exp(-1j * w * dt)
+    assert np.allclose(1 - z_inv * q.freqresp(w), s.freqresp(w), atol=1e-9)
+    wh = 2 * np.pi * np.array(HARMONICS)
+    assert np.allclose(np.exp(-1j * wh * dt) * q.freqresp(wh), 1.0, atol=1e-9)
+
+
+def test_a_discretised_continuous_q_does_not_have_the_delay_in():
+    """The proposed Q, discretised by Tustin, with the one-period input delay of the loop: at
+    25 Hz and 1 kHz, 1 - z^-1 Q_d is far from the |1 - Q| of the continuous design."""
+    q, _ = paper_attitude_q()
+    qd = DiscreteFilter.from_continuous(q, DT)
+    w = 2 * np.pi * 25.0
+    continuous = abs(1 - q.freqresp(w)[0])
+    with_delay = abs(1 - np.exp(-1j * w * DT) * qd.freqresp(w)[0])
+    assert continuous < 0.25 < with_delay
+
+
+def test_a_harmonic_at_or_above_nyquist_is_refused():
+    with pytest.raises(ValueError, match="Nyquist"):
+        notch_sensitivity([600.0], 20.0, 1e-3)
