@@ -13,21 +13,66 @@ pytestmark = pytest.mark.slow
 
 @pytest.fixture(scope="module")
 def paper_table():
-    # 10 s instead of 40 s keeps CI short; the ordering below holds over the whole 40 s too
-    # (see README, "Table II").
+    # 10 s instead of 40 s keeps CI short; the bounds below hold over the whole 40 s too
+    # (README, "Table II"), where the whole-run ratios are smaller still.
     scenario = dataclasses.replace(load_scenario("paper"), duration_s=10.0)
-    table, _ = table2(scenario, OBSERVER_NAMES)
+    table, _ = table2(scenario, OBSERVER_NAMES, estimate_noise=True)
     return table["observers"]
 
 
+# Settled attitude RMS bounds (deg) for the proposed DOB: measured 0.18 / 0.12 / 0.07 on 10 s.
+# A 30 rad/s Q in its place gives 4.8 / 1.5 / 1.1, and with the bank deleted (a 60 rad/s type-2 Q)
+# 0.59 / 0.61 / 0.36: either fails here.
+PROPOSED_SETTLED_MAX_DEG = {"phi": 0.25, "theta": 0.18, "psi": 0.1}
+
+
 @pytest.mark.parametrize("angle", ["phi", "theta", "psi"])
-def test_proposed_beats_conventional_on_attitude_rms_and_both_beat_none(paper_table, angle):
-    key = f"rms_{angle}_deg"
+def test_proposed_rejects_the_attitude_harmonics_and_conventional_does_not(paper_table, angle):
+    key = f"rms_{angle}_deg_settled"
     conv, prop, none = paper_table["conventional"], paper_table["proposed"], paper_table["none"]
     assert conv["status"] == prop["status"] == "ok"
-    assert prop[key] < conv[key]
-    # With no observer, the 10 N m disturbance of eq. (47) overturns the vehicle (Table I gains).
-    assert none["status"] == "diverged" or none[key] > conv[key]
+    assert prop[key] < PROPOSED_SETTLED_MAX_DEG[angle]
+    assert conv[key] > 4 * prop[key]
+    assert none["status"] == "diverged"
+
+
+@pytest.mark.parametrize("angle", ["phi", "theta", "psi"])
+def test_internal_model_meets_issue_8(paper_table, angle):
+    """Settled RMS at most a third of proposed's, whole-run RMS at most two thirds, and the
+    torque estimate no noisier."""
+    im, prop = paper_table["internal-model"], paper_table["proposed"]
+    assert im["status"] == "ok"
+    assert im[f"rms_{angle}_deg_settled"] <= prop[f"rms_{angle}_deg_settled"] / 3
+    assert im[f"rms_{angle}_deg"] <= 2 * prop[f"rms_{angle}_deg"] / 3
+    assert im[f"noise_{angle}_rad_s2"] <= prop[f"noise_{angle}_rad_s2"]
+
+
+@pytest.mark.parametrize("angle", ["phi", "theta", "psi"])
+def test_the_plain_type2_q_beats_the_bank_on_attitude(paper_table, angle):
+    """The same high-frequency gain, no bank: better on every attitude axis (README, issue 8)."""
+    key = f"rms_{angle}_deg_settled"
+    assert paper_table["type2"][key] < paper_table["proposed"][key]
+
+
+def test_the_proposed_torque_estimate_is_far_noisier_than_the_conventional_one(paper_table):
+    """The price of its 600 rad/s asymptote: over 10x the conventional estimate's noise."""
+    assert paper_table["proposed"]["noise_phi_rad_s2"] > 10 * paper_table["conventional"]["noise_phi_rad_s2"]
+
+
+def _attitude_terms_only(scenario, keep):
+    """The paper scenario with the attitude disturbance reduced to the terms ``keep`` selects."""
+    d = scenario.disturbance
+    terms = tuple(t for t in d.phi if keep(t))
+    return dataclasses.replace(scenario, disturbance=dataclasses.replace(d, phi=terms, theta=terms, psi=terms))
+
+
+def test_without_an_observer_the_sin_t_term_alone_overturns_the_vehicle():
+    """README: the 1 N m sin(t) term of eq. (47) alone overturns it; the 5-25 Hz harmonics alone do not."""
+    scenario = dataclasses.replace(load_scenario("paper"), duration_s=10.0)
+    slow = summarize(run_inprocess(_attitude_terms_only(scenario, lambda t: t.frequency_hz < 1.0), "none"), 5.0)
+    fast = summarize(run_inprocess(_attitude_terms_only(scenario, lambda t: t.frequency_hz >= 1.0), "none"), 5.0)
+    assert slow["status"] == "diverged"
+    assert fast["status"] == "ok" and fast["rms_phi_deg"] < 10.0
 
 
 def test_same_seed_same_numbers():
