@@ -310,6 +310,14 @@ def scenario_from_dict(data: dict, where: str = "<dict>") -> Scenario:
     v = scenario.vehicle
     if v.omega_min_rad_s >= v.omega_max_rad_s:
         raise ConfigError(f"{where}: 'vehicle.omega_min_rad_s' must be below 'vehicle.omega_max_rad_s'")
+    nyquist_hz = 0.5 * scenario.control_rate_hz
+    for axis in AXES:
+        for i, f in enumerate(getattr(scenario.observers.internal_model_harmonics_hz, axis)):
+            if not 0.0 < f < nyquist_hz:
+                raise ConfigError(
+                    f"{where}: 'observers.internal_model_harmonics_hz.{axis}[{i}]' must be a float in "
+                    f"(0, {nyquist_hz:g}) (below the Nyquist frequency of control_rate_hz), got {f!r}"
+                )
     c = scenario.controller
     if c.mu_z_plus_g_min_m_s2 >= c.mu_z_plus_g_max_m_s2:
         raise ConfigError(

@@ -74,3 +74,14 @@ def test_partial_file_keeps_the_other_defaults(tmp_path):
     s = load_scenario(write(tmp_path, "[disturbance]\nscale = 0.5\nattitude = []\n"))
     assert s.disturbance.scale == 0.5 and s.disturbance.phi == () and len(s.disturbance.x) == 5
     assert s.vehicle.mass_kg == 1.0
+
+
+def test_internal_model_spec_loads_and_its_harmonics_must_be_below_nyquist(tmp_path):
+    paper = load_scenario("paper")
+    assert paper.observers.internal_model_harmonics_hz.phi[0] == pytest.approx(1 / (2 * 3.141592653589793))
+    assert paper.observers.internal_model_harmonics_hz.x == ()
+    with pytest.raises(ConfigError, match=r"'observers.internal_model_harmonics_hz.psi\[1\]' must be a float in \(0, 125\)"):
+        load_scenario(write(tmp_path, "control_rate_hz = 250.0\n[observers]\n"
+                                      "internal_model_harmonics_hz = { psi = [5.0, 130.0] }\n"))
+    with pytest.raises(ConfigError, match=r"'observers.internal_model_bandwidth_rad_s.phi' must be a float in \(0, inf\)"):
+        load_scenario(write(tmp_path, "[observers]\ninternal_model_bandwidth_rad_s = { phi = 0.0 }\n"))

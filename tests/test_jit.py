@@ -68,7 +68,7 @@ def test_frames_and_matvec(rng):
         compare(matvec, np.asfortranarray(rng.normal(size=(42, 45))), rng.normal(size=45))
 
 
-@pytest.mark.parametrize("observer", ["conventional", "proposed"])
+@pytest.mark.parametrize("observer", ["conventional", "proposed", "internal-model"])
 def test_observer_filters(rng, observer):
     c = core.ControllerCore.from_scenario(load_scenario("paper"), observer)
     for f, inputs in ((c.abdob.filter, 3), (c.vbdob.filter, 6)):
@@ -119,7 +119,7 @@ def test_plant_sensors_and_disturbance(rng, scenario):
                 s.std, s.accel_bias, s.gyro_bias, s.g, np.empty(6), np.empty(15))
 
 
-@pytest.mark.parametrize("observer", ["none", "proposed"])
+@pytest.mark.parametrize("observer", ["none", "proposed", "internal-model"])
 def test_core_step(rng, observer):
     sc = load_scenario("paper")
     sim = simulator.Simulator(sc, np.random.default_rng(1))

@@ -78,3 +78,17 @@ def test_q_response_of_no_observer_is_none():
 
 def test_bode_axes_cover_x_z_phi():
     assert {"x", "z", "phi"} <= set(plots.bode_axes(load_scenario("paper")))
+
+
+def test_sensitivity_figures_are_real_pngs_one_per_analysed_axis(tmp_path):
+    import warnings
+
+    from mavdob.studies.analysis import ANALYSED_AXES, analyse
+
+    scenario = load_scenario("paper")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        analysis = analyse(scenario, ["proposed", "internal-model"])
+    paths = plots.write_sensitivity_figures(scenario, analysis, tmp_path)
+    _assert_pngs(paths)
+    assert sorted(p.name for p in paths) == sorted(f"sensitivity_{a}.png" for a in ANALYSED_AXES)
