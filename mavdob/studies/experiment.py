@@ -163,12 +163,19 @@ def summarize_errors(t_s, error, saturated, settle_time_s: float, diverged_at_s:
 
 
 def summarize(result: RunResult, settle_time_s: float, quiet: RunResult | None = None) -> dict:
-    """Table II entries of one in-process run (see ``summarize_errors``).  With ``quiet``, the same
+    """Table II entries of one in-process run (see ``summarize_errors``), and the RMS of the attitude
+    angles themselves after the settling time (rms_<angle>_motion_deg_settled).  With ``quiet``, the same
     scenario and seed flown without the disturbance, also the noise of each disturbance estimate:
     its standard deviation there over t >= settle_time_s, under noise_<axis>_<unit> (the sensor
     noise the observer feeds into the control; with the disturbance on, the estimate also holds
     the couplings' responses, which are not noise)."""
     out = summarize_errors(result.t_s, result.error, result.saturated, settle_time_s, result.diverged_at_s)
+    if out["status"] != "diverged":
+        # How much the vehicle itself moves (the error rows measure tracking of the desired angles).
+        sel = result.t_s >= settle_time_s
+        for i, axis in enumerate(("phi", "theta", "psi")):
+            angle = np.degrees(result.euler_rad[sel, i])
+            out[f"rms_{axis}_motion_deg_settled"] = float(np.sqrt(np.mean(angle**2))) if angle.size else None
     if quiet is not None and quiet.diverged_at_s is None:
         sel = quiet.t_s >= settle_time_s
         for i, (axis, unit) in enumerate(ESTIMATE_CHANNELS):
@@ -220,12 +227,14 @@ def format_table2(table: dict, paper: bool = True) -> str:
         row += [_cell(table["observers"][o], key) for o in observers]
         row += [_cell(table["observers"][o], key + "_settled") for o in observers]
         rows.append(row)
-    # The estimates' noise (settled only): in the settled columns, blank elsewhere.
-    for axis, unit in ESTIMATE_CHANNELS:
-        key = f"noise_{axis}_{unit}"
+    # Settled-only rows, in the settled columns: the attitude motion and the estimates' noise.
+    settled_rows = [(f"rms_{a}_motion_deg_settled", f"RMS {a} itself (deg)") for a in ("phi", "theta", "psi")]
+    settled_rows += [(f"noise_{axis}_{unit}", f"noise {'F' if unit == 'm_s2' else 'tau'}_hat_{axis} "
+                      f"({unit.replace('_s2', '/s^2')})") for axis, unit in ESTIMATE_CHANNELS]
+    for key, label in settled_rows:
         if not any(key in s for s in table["observers"].values()):
             continue
-        row = [f"noise {'F' if unit == 'm_s2' else 'tau'}_hat_{axis} ({unit.replace('_s2', '/s^2')})"]
+        row = [label]
         row += [""] * ((2 if paper else 0) + len(observers))
         row += ["-" if key not in table["observers"][o] else _cell(table["observers"][o], key) for o in observers]
         rows.append(row)
