@@ -84,7 +84,9 @@ def test_predicted_error_at_the_harmonics_matches_the_simulated_error_spectrum(o
     """|e| at each compared harmonic, simulated (least-squares fit after the settling time) against
     |e/d| of the analysis times the disturbance amplitude: within 15 % plus three noise floors.
     (Measured on 12 s: conventional and proposed agree to 1-10 %; internal-model's predicted 0 is
-    met down to the floor, 1e-6 to 6e-5 rad.)"""
+    met down to the floor, 1e-6 to 6e-5 rad.)  Then x and y at 30-50 Hz, through the tilt loop.
+    z is not compared: the simulated z error of internal-model at its harmonics is about 10x the
+    predicted 1e-6 m (a coupling the one-axis model lacks; README)."""
     scenario = dataclasses.replace(PAPER, duration_s=12.0)
     run = run_inprocess(scenario, observer)
     assert run.diverged_at_s is None
@@ -105,6 +107,15 @@ def test_predicted_error_at_the_harmonics_matches_the_simulated_error_spectrum(o
                 axis, f, at_harmonics[k], predicted[k], floor)
         if observer == "internal-model":  # predicted zero: the simulation shows only the floor
             assert np.all(predicted < 1e-9)
+    if observer == "conventional":
+        return  # its 5 deg attitude errors mix the harmonics into 30-50 Hz thrust-vector terms
+    for i, axis in ((0, "x"), (1, "y")):  # through the tilt loop; 30-50 Hz: no attitude harmonic there
+        a = analyse_axis(scenario, observer, axis)
+        hz = np.array(a.harmonics_hz)
+        simulated = fitted_amplitudes(t, run.error[sel, i], hz)
+        predicted = np.abs(a.error_gain) * fitted_amplitudes(t, run.disturbance[sel, i], hz)
+        far = hz >= 30.0
+        assert np.allclose(simulated[far], predicted[far], rtol=RELATIVE_TOLERANCE), (axis, simulated, predicted)
 
 
 @pytest.mark.slow

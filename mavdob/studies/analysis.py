@@ -29,8 +29,13 @@ these identities.
 z axis (eq. 20, 26, 28-30 near hover): the same with position and velocity measured, and the
 accelerometer sampled at t_k, where it sees r mu_{k-1} + d(t_k): the instantaneous d, not the
 period mean (d(t_k) / dbar_k = j w dt / (exp(j w dt) - 1), applied at each frequency).
-x and y are not analysed: their observer's loop closes around the tilt loop (ERRATA.md), which a
-one-axis model does not have.
+x and y (eq. 21, 26, 28-32 near hover, psi = 0): their loop closes around the tilt loop (ERRATA.md),
+so the model has it all: mu_x -> theta_d = mu_x / g (eq. 32 linearised; y: phi_d = -mu_y / g, the
+same loop with the sign of the tilt turned) -> the command filter (its exact ZOH discretisation and
+its derivative outputs) -> the attitude law with its own observer -> the tilt -> x'' = r g theta + d,
+and the accelerometer at t_k reads r g theta_k + d(t_k) (world frame, linearised).  The AbDOB's raw
+input a - mu_{k-1} then holds the tilt loop's lag.  Its margins are those of the loop broken at mu
+(the command to the tilt loop); its noise gain is from the accelerometer.
 
 Also per axis: ``noise_gain``, the RMS of the estimate per unit RMS of white noise on the sensor
 the observer differentiates or reads (gyro, 1/s; accelerometer, dimensionless), the closed loop's
@@ -51,7 +56,9 @@ from scipy.linalg import solve_discrete_lyapunov
 from mavdob.config import Scenario
 from mavdob.control.observers import acceleration_dob_axis, velocity_dob_axis
 
-ANALYSED_AXES = ("z", "phi", "theta", "psi")
+ANALYSED_AXES = ("x", "y", "z", "phi", "theta", "psi")
+# The attitude axis whose tilt moves each horizontal axis (eq. 21 at psi = 0).
+TILT_AXIS = {"x": "theta", "y": "phi"}
 CURVE_POINTS = 400
 CURVE_LOW_HZ = 0.05
 MARGIN_POINTS = 20000
@@ -111,7 +118,7 @@ def _plant(scenario: Scenario, axis: str) -> control.StateSpace:
 def _observer(scenario: Scenario, observer: str, axis: str) -> control.StateSpace:
     """The observer's discrete filter as a python-control system with named inputs."""
     dt = scenario.dt_s
-    if axis == "z":
+    if axis in ("x", "y", "z"):
         sys = acceleration_dob_axis(observer, scenario.observers, axis, dt)
         inputs = ["raw"]
     else:
@@ -122,6 +129,77 @@ def _observer(scenario: Scenario, observer: str, axis: str) -> control.StateSpac
     return control.ss(sys.A, sys.B, sys.C, sys.D, dt, inputs=inputs, outputs=["est"])
 
 
+def _gains(scenario: Scenario, axis: str) -> tuple[float, float]:
+    i = _axis_index(axis)
+    g = scenario.controller.gains
+    return (g.kp_position() + g.kp_attitude())[i], (g.kd_position() + g.kd_attitude())[i]
+
+
+def _tilt_plant(scenario: Scenario) -> control.StateSpace:
+    """ZOH-discretised horizontal axis with its tilt: inputs (u of the tilt axis, d of the tilt axis,
+    d of the position axis), outputs (pos, vel, tilt, tilt rate, accelerometer without d)."""
+    u = scenario.uncertainty
+    ri, rm, g = u.inertia_factor, u.mass_factor, scenario.vehicle.gravity_m_s2
+    v = scenario.vehicle
+    # states: pos, vel, tilt, tilt rate (and the tilt's angular acceleration with motor lag)
+    A = [[0, 1, 0, 0], [0, 0, rm * g, 0], [0, 0, 0, 1], [0, 0, 0, 0]]
+    B = [[0, 0, 0], [0, 0, 1], [0, 0, 0], [ri, 1, 0]]
+    if v.motor_lag:
+        k = 1.0 / v.motor_time_constant_s
+        A = [row + [0] for row in A] + [[0, 0, 0, 0, -k]]
+        A[3][4] = 1
+        B = [[0, 0, 0], [0, 0, 1], [0, 0, 0], [0, 1, 0], [ri * k, 0, 0]]
+    n = len(A)
+    C = np.zeros((5, n))
+    C[0, 0] = C[1, 1] = C[2, 2] = C[3, 3] = 1.0
+    C[4, 2] = rm * g
+    plant = control.ss(A, B, C, np.zeros((5, 3)), inputs=["u_att", "d_att", "d"],
+                       outputs=["pos", "rate", "tilt", "tilt_rate", "acc_prev_or_now"])
+    return control.c2d(plant, scenario.dt_s, "zoh")
+
+
+def _command_filter(scenario: Scenario, u_name: str) -> control.StateSpace:
+    """The command filter of laws.CommandFilter on tilt_d = mu / g: outputs the filtered tilt_d and
+    its first two derivatives (the second has a direct term from the input)."""
+    from mavdob.control.laws import CommandFilter
+
+    c = scenario.controller
+    cf = CommandFilter(c.command_filter_omega_rad_s, c.command_filter_zeta, scenario.dt_s, 1)
+    g = scenario.vehicle.gravity_m_s2
+    C = np.array([[1.0, 0.0], [0.0, 1.0], [cf.A[1, 0], cf.A[1, 1]]])
+    D = np.array([[0.0], [0.0], [cf.B[1]]])
+    return control.ss(cf.Ad, cf.Bd.reshape(2, 1) / g, C, D / g, scenario.dt_s, inputs=u_name,
+                      outputs=["tilt_d", "tilt_d_rate", "tilt_d_acc"])
+
+
+def _tilt_closed_loop(scenario: Scenario, observer: str, axis: str):
+    """``closed_loop`` for x and y: position loop, command filter, attitude loop, both observers."""
+    dt = scenario.dt_s
+    tilt_axis = TILT_AXIS[axis]
+    kp, kd = _gains(scenario, axis)
+    kp_t, kd_t = _gains(scenario, tilt_axis)
+    plant = _tilt_plant(scenario)
+    pos_obs = _observer(scenario, observer, axis)
+    att = velocity_dob_axis(observer, scenario.observers, tilt_axis, dt)
+    att_obs = (control.ss([], [], [], np.zeros((1, 2)), dt, inputs=["tilt_rate", "u_att_prev"], outputs=["est_att"])
+               if att is None else
+               control.ss(att.A, att.B, att.C, att.D, dt, inputs=["tilt_rate", "u_att_prev"], outputs=["est_att"]))
+    one_step = lambda i, o: control.ss([[0.0]], [[1.0]], [[1.0]], [[0.0]], dt, inputs=i, outputs=o)  # noqa: E731
+    blocks = [
+        plant, pos_obs, att_obs, one_step("u_att", "u_att_prev"), one_step("u", "u_prev"),
+        control.summing_junction(inputs=["acc_prev_or_now", "d_s", "n", "-u_prev"], output="raw"),
+        control.ss([], [], [], [[-kp, -kd, -1.0]], dt, inputs=["pos", "rate", "est"], outputs="u"),
+        control.ss([], [], [], [[1.0, kd_t, kp_t, -kd_t, -kp_t, -1.0]], dt,
+                   inputs=["tilt_d_acc", "tilt_d_rate", "tilt_d", "tilt_rate", "tilt", "est_att"], outputs="u_att"),
+        control.ss([], [], [], [[-1.0]], dt, inputs="pos", outputs="e"),
+    ]
+    cl = control.interconnect(blocks + [_command_filter(scenario, "u")], inplist=["d", "d_s", "n"],
+                              outlist=["e", "est", "u"], check_unused=False)
+    loop = control.interconnect(blocks + [_command_filter(scenario, "u_in")], inplist=["u_in"], outlist=["u"],
+                                check_unused=False)
+    return cl, -loop
+
+
 def closed_loop(scenario: Scenario, observer: str, axis: str) -> tuple[control.StateSpace, control.StateSpace]:
     """(closed loop, loop broken at the actuator) of one axis.
 
@@ -129,11 +207,10 @@ def closed_loop(scenario: Scenario, observer: str, axis: str) -> tuple[control.S
     accelerometer sees it; z only), n (noise of the sensor the observer uses).  Outputs: e (the
     error, desired - actual), est (the estimate), u.  The broken loop is from the plant's input u
     to -u, the controller's answer (the delay of the observer's u input stays inside)."""
+    if axis in TILT_AXIS:
+        return _tilt_closed_loop(scenario, observer, axis)
     dt = scenario.dt_s
-    i = _axis_index(axis)
-    g = scenario.controller.gains
-    kp = (g.kp_position() + g.kp_attitude())[i]
-    kd = (g.kd_position() + g.kd_attitude())[i]
+    kp, kd = _gains(scenario, axis)
     delay = control.ss([[0.0]], [[1.0]], [[1.0]], [[0.0]], dt, inputs="u", outputs="u_prev")
     obs = _observer(scenario, observer, axis)
     if axis == "z":
@@ -181,7 +258,7 @@ def _response(sys: control.StateSpace, out: int, inp: int, w_rad_s: np.ndarray) 
 def _error_response(cl: control.StateSpace, axis: str, w_rad_s: np.ndarray) -> np.ndarray:
     """e / d at w for a sinusoidal d: its period mean at the plant, its sample at the accelerometer."""
     e_d = _response(cl, 0, 0, w_rad_s)
-    if axis == "z":
+    if axis in ("x", "y", "z"):
         x = 1j * w_rad_s * cl.dt
         sample_over_mean = np.where(x == 0, 1.0, x / np.where(x == 0, 1.0, np.expm1(x)))
         e_d = e_d + _response(cl, 0, 1, w_rad_s) * sample_over_mean
@@ -245,7 +322,7 @@ def analyse_axis(scenario: Scenario, observer: str, axis: str) -> AxisAnalysis:
         harmonics_hz=harmonics,
         sensitivity=[float(v) for v in np.abs(ratio[: len(harmonics)])],
         error_gain=list(_error_response(cl, axis, w_h)),
-        noise_gain=noise_gain(cl, 2 if axis == "z" else 1),
+        noise_gain=noise_gain(cl, 2 if axis in ("x", "y", "z") else 1),
         gain_margin_db=gm,
         phase_margin_deg=pm,
         delay_margin_s=dm,
