@@ -128,3 +128,21 @@ def test_noise_gain_predicts_the_torque_estimate_noise(observer):
     measured = float(np.std(run.estimate[run.t_s >= 1.0, 5]))
     predicted = analyse_axis(scenario, observer, "psi").noise_gain * scenario.noise.gyro_std_rad_s
     assert measured == pytest.approx(predicted, rel=0.10)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("observer", ["proposed", "internal-model"])
+def test_the_delay_margin_predicts_the_extra_delay_the_loop_tolerates(observer):
+    """Rotor commands held back n periods (``run_inprocess(command_delay_steps=n)``): with n
+    periods below the smallest delay margin over the axes the vehicle holds hover (z RMS over the
+    last second below 5 mm; measured 0.8 and 1.8 mm), one period beyond it the loop is unstable
+    (over 50 mm; measured 100 and 180 mm).  Proposed: 1.6 ms (z); internal-model: 2.6 ms (z)."""
+    scenario = dataclasses.replace(PAPER, duration_s=4.0)
+    margin_s = min(analyse_axis(scenario, observer, axis).delay_margin_s for axis in ("x", "y", "z", *ATTITUDE))
+    below = int(margin_s / scenario.dt_s)
+    rms = {}
+    for n in (below, below + 1):
+        run = run_inprocess(scenario, observer, command_delay_steps=n)
+        last = run.t_s >= run.t_s[-1] - 1.0
+        rms[n] = np.inf if run.diverged_at_s is not None else float(np.sqrt(np.mean(run.error[last, 2] ** 2)))
+    assert rms[below] < 5e-3 and rms[below + 1] > 50e-3, (margin_s, rms)

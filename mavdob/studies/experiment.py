@@ -88,8 +88,13 @@ def left_hover(setpoint_m, state) -> bool:
             or abs(z - s[2]) > DIVERGED_POSITION_M or abs(s[6]) > DIVERGED_ANGLE_RAD or abs(s[7]) > DIVERGED_ANGLE_RAD)
 
 
-def run_inprocess(scenario: Scenario, observer: str, seed: int | None = None) -> RunResult:
-    """Fly ``scenario`` with one observer, simulator and controller in this process."""
+def run_inprocess(scenario: Scenario, observer: str, seed: int | None = None,
+                  command_delay_steps: int = 0) -> RunResult:
+    """Fly ``scenario`` with one observer, simulator and controller in this process.
+
+    ``command_delay_steps``: each rotor command reaches the rotors that many control periods late
+    (the first ones hold the first command), while the controller believes it applied at once: an
+    extra delay in the loop at the actuator, where ``studies.analysis`` breaks it for the margins."""
     rng = np.random.default_rng(scenario.seed if seed is None else seed)
     sim = Simulator(scenario, rng)
     core = ControllerCore.from_scenario(scenario, observer)
@@ -99,10 +104,16 @@ def run_inprocess(scenario: Scenario, observer: str, seed: int | None = None) ->
     est, omega, sat = np.zeros((n, 6)), np.zeros((n, 4)), np.zeros(n, dtype=bool)
     setpoint = tuple(float(c) for c in scenario.reference.setpoint_m)
     diverged = None
+    pending: list = []
     k = 0
     for k in range(n):
         t = sim.t_s
         cmd = core.update(sim.measure())
+        if command_delay_steps:
+            pending.append(cmd)
+            cmd = pending[max(0, len(pending) - 1 - command_delay_steps)]
+            if len(pending) > command_delay_steps:
+                pending.pop(0)
         tel = core.telemetry
         state = sim.state
         states[k], euler_d[k], dist[k] = state, tel.euler_d_rad, sim.disturbance(t)
