@@ -61,7 +61,7 @@ ANALYSED_AXES = ("x", "y", "z", "phi", "theta", "psi")
 TILT_AXIS = {"x": "theta", "y": "phi"}
 CURVE_POINTS = 400
 CURVE_LOW_HZ = 0.05
-MARGIN_POINTS = 20000
+MARGIN_POINTS = 4000  # the margins agree with 20000 points to the digits printed
 
 
 @dataclass
