@@ -61,7 +61,7 @@ def test_write_figures_handles_a_diverged_run_and_no_observer(short_paper, tmp_p
     assert "bode_z.png" in names
 
 
-@pytest.mark.parametrize("kind", ["conventional", "proposed"])
+@pytest.mark.parametrize("kind", ["conventional", "proposed", "type2"])
 @pytest.mark.parametrize("axis", ["x", "z", "phi"])
 def test_q_response_is_one_at_low_frequency(kind, axis):
     spec = load_scenario("paper").observers

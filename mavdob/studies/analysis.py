@@ -3,7 +3,8 @@
 Each axis is analysed as the loop really runs: at the scenario's control period dt, with the
 observer's own discrete filter (``observers.velocity_dob_axis`` / ``acceleration_dob_axis``: the
 matrices that fly), the input held over each period, and the true plant gain (the controller's
-model is off by ``uncertainty``).  Linearised at hover, one axis at a time.
+model is off by ``uncertainty``).  Linearised at hover, one axis at a time (x and y with the
+tilt loop that moves them; phi and theta with their desired angle held, without the position loop).
 
 Attitude axis (phi, theta or psi; eq. 33 and 42-45 near hover, Euler rates = body rates):
     plant, continuous:   theta' = omega,  omega' = a,  a = r u (or a' = (r u - a)/T_motor),  + d
