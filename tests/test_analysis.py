@@ -85,8 +85,10 @@ def test_predicted_error_at_the_harmonics_matches_the_simulated_error_spectrum(o
     |e/d| of the analysis times the disturbance amplitude: within 15 % plus three noise floors.
     (Measured on 12 s: conventional and proposed agree to 1-10 %; internal-model's predicted 0 is
     met down to the floor, 1e-6 to 6e-5 rad.)  Then x and y at 30-50 Hz, through the tilt loop.
-    z is not compared: the simulated z error of internal-model at its harmonics is about 10x the
-    predicted 1e-6 m (a coupling the one-axis model lacks; README)."""
+    z is not compared: there the internal-model error at the harmonics (predicted 3e-7 to 1.4e-6 m)
+    is below the noise floor of the fit; in a noise-free z-only run the proposed DOB agrees to 1 %
+    and internal-model shows about twice its tiny prediction (the ZOH model of the position is only
+    good to about (w dt)^2, which is that residual's size)."""
     scenario = dataclasses.replace(PAPER, duration_s=12.0)
     run = run_inprocess(scenario, observer)
     assert run.diverged_at_s is None
