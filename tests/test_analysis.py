@@ -148,3 +148,19 @@ def test_the_delay_margin_predicts_the_extra_delay_the_loop_tolerates(observer):
         last = run.t_s >= run.t_s[-1] - 1.0
         rms[n] = np.inf if run.diverged_at_s is not None else float(np.sqrt(np.mean(run.error[last, 2] ** 2)))
     assert rms[below] < 5e-3 and rms[below + 1] > 50e-3, (margin_s, rms)
+
+
+@pytest.mark.slow
+def test_at_250_hz_the_analysis_says_which_observer_flies_and_the_flight_agrees():
+    """The paper scenario at 250 Hz: the discretised proposed Q's loop has a pole outside the unit
+    circle (1.12 measured), the internal model designed for that period does not; in flight the
+    proposed DOB diverges within half a second and internal-model holds."""
+    scenario = dataclasses.replace(PAPER, control_rate_hz=250.0, duration_s=3.0)
+    proposed = analyse_axis(scenario, "proposed", "phi")
+    internal = analyse_axis(scenario, "internal-model", "phi")
+    assert proposed.max_pole_radius > 1.0 and proposed.noise_gain == float("inf")
+    assert internal.max_pole_radius < 1.0 and max(internal.sensitivity) < 0.01
+    assert run_inprocess(scenario, "proposed").diverged_at_s is not None
+    flown = run_inprocess(scenario, "internal-model")
+    assert flown.diverged_at_s is None
+    assert np.degrees(np.sqrt(np.mean(flown.error[flown.t_s >= 2.0, 3] ** 2))) < 0.5

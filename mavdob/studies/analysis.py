@@ -81,10 +81,11 @@ class AxisAnalysis:
     max_pole_radius: float  # of the closed loop: < 1 is stable
 
     def as_json(self) -> dict:
+        """The issue's keys; an unstable loop's infinite noise gain is null (JSON has no inf)."""
         return {
             "harmonics_hz": self.harmonics_hz,
             "sensitivity": self.sensitivity,
-            "noise_gain": self.noise_gain,
+            "noise_gain": self.noise_gain if math.isfinite(self.noise_gain) else None,
             "gain_margin_db": self.gain_margin_db,
             "phase_margin_deg": self.phase_margin_deg,
             "delay_margin_s": self.delay_margin_s,
@@ -270,6 +271,8 @@ def noise_gain(cl: control.StateSpace, n_input: int) -> float:
     """RMS of the estimate per unit RMS of white noise on input ``n_input``: the discrete H2 norm
     sqrt(C P C' + D D'), P = A P A' + B B' (the sum of the squared impulse response)."""
     A, B, C, D = cl.A, cl.B[:, [n_input]], cl.C[[1], :], cl.D[[1], [n_input]]
+    if np.max(np.abs(np.linalg.eigvals(A)), initial=0.0) >= 1.0:
+        return math.inf  # an unstable loop: the estimate's noise grows without bound
     P = solve_discrete_lyapunov(A, B @ B.T)
     return float(math.sqrt(float((C @ P @ C.T).item() + D.item() ** 2)))
 
