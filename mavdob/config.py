@@ -143,7 +143,9 @@ class ObserverSpec:
     type2: Q = (2 tau s + 1)/(tau s + 1)^2 with the same high-frequency asymptote (and cap).
     internal-model: designed in discrete time at the control rate; its sensitivity has zeros on the
     unit circle at z = 1 and at each of ``internal_model_harmonics_hz``, each notch about
-    ``internal_model_bandwidth_rad_s`` wide (``filters.notch_sensitivity``).
+    ``internal_model_bandwidth_rad_s`` wide (``filters.notch_sensitivity``); on x, y and z its
+    estimate is also notched at ``internal_model_blocked_hz``: disturbances the loop cannot cancel
+    (10-50 Hz forces through the tilt loop), which the estimate would only pass on to the attitude.
     """
 
     conventional_cutoff: Axes6 = Axes6(5.0, 5.0, 30.0, 30.0, 30.0, 30.0)
@@ -153,6 +155,7 @@ class ObserverSpec:
     matched_cutoff_max: Axes6 = Axes6(1e9, 1e9, 1e9, 1e9, 1e9, 1e9)
     internal_model_harmonics_hz: HarmonicsSpec = HarmonicsSpec()
     internal_model_bandwidth_rad_s: Axes6 = Axes6(5.0, 5.0, 30.0, 30.0, 30.0, 30.0)
+    internal_model_blocked_hz: HarmonicsSpec = HarmonicsSpec()
     discretisation: str = _f("bilinear", choices=("bilinear", "zoh", "foh"))
 
 
@@ -311,13 +314,14 @@ def scenario_from_dict(data: dict, where: str = "<dict>") -> Scenario:
     if v.omega_min_rad_s >= v.omega_max_rad_s:
         raise ConfigError(f"{where}: 'vehicle.omega_min_rad_s' must be below 'vehicle.omega_max_rad_s'")
     nyquist_hz = 0.5 * scenario.control_rate_hz
-    for axis in AXES:
-        for i, f in enumerate(getattr(scenario.observers.internal_model_harmonics_hz, axis)):
-            if not 0.0 < f < nyquist_hz:
-                raise ConfigError(
-                    f"{where}: 'observers.internal_model_harmonics_hz.{axis}[{i}]' must be a float in "
-                    f"(0, {nyquist_hz:g}) (below the Nyquist frequency of control_rate_hz), got {f!r}"
-                )
+    for key in ("internal_model_harmonics_hz", "internal_model_blocked_hz"):
+        for axis in AXES:
+            for i, f in enumerate(getattr(getattr(scenario.observers, key), axis)):
+                if not 0.0 < f < nyquist_hz:
+                    raise ConfigError(
+                        f"{where}: 'observers.{key}.{axis}[{i}]' must be a float in "
+                        f"(0, {nyquist_hz:g}) (below the Nyquist frequency of control_rate_hz), got {f!r}"
+                    )
     c = scenario.controller
     if c.mu_z_plus_g_min_m_s2 >= c.mu_z_plus_g_max_m_s2:
         raise ConfigError(

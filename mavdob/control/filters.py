@@ -256,19 +256,33 @@ def notch_sensitivity(harmonics_hz, bandwidth_rad_s: float, dt_s: float) -> Disc
     second-order sections in state space: a product polynomial with ten roots within 0.2 rad of
     z = 1 would lose the zeros to rounding.
     """
+    return _notch_cascade(harmonics_hz, bandwidth_rad_s, dt_s, at_dc=True)
+
+
+def notch_filter(harmonics_hz, bandwidth_rad_s: float, dt_s: float) -> DiscreteStateSpace:
+    """prod_i N_i(z) / N_i(z / rho) over the harmonics only (no zero at z = 1), scaled to unit DC
+    gain: a filter that removes those frequencies and passes slow ones (``notch_sensitivity``)."""
+    cascade = _notch_cascade(harmonics_hz, bandwidth_rad_s, dt_s, at_dc=False)
+    n = cascade.A.shape[0]
+    dc = float((cascade.C @ np.linalg.solve(np.eye(n) - cascade.A, cascade.B) + cascade.D)[0, 0])
+    return DiscreteStateSpace(cascade.A, cascade.B, cascade.C / dc, cascade.D / dc, dt_s)
+
+
+def _notch_cascade(harmonics_hz, bandwidth_rad_s: float, dt_s: float, at_dc: bool) -> DiscreteStateSpace:
     if not bandwidth_rad_s > 0:
         raise ValueError(f"notch bandwidth must be > 0 rad/s, got {bandwidth_rad_s}")
     rho = math.exp(-bandwidth_rad_s * dt_s)
-    sections = [([1.0, -1.0], [1.0, -rho])]
+    sections = [([1.0, -1.0], [1.0, -rho])] if at_dc else []
     for f in sorted(harmonics_hz):
         c = math.cos(2.0 * math.pi * f * dt_s)
         if not f * dt_s < 0.5:
             raise ValueError(f"harmonic {f} Hz is at or above the Nyquist frequency of {0.5 / dt_s:g} Hz")
         sections.append(([1.0, -2.0 * c, 1.0], [1.0, -2.0 * rho * c, rho * rho]))
+    if not sections:
+        return DiscreteStateSpace(np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.ones((1, 1)), dt_s)
     # The algebra of a cascade is the same in discrete time: ``series`` on the (A, B, C, D) of each section.
     cascade = functools.reduce(series, (StateSpace(*signal.tf2ss(num, den)) for num, den in sections))
-    A, B, C, D = cascade.A, cascade.B, cascade.C, cascade.D
-    return DiscreteStateSpace(A, B, C, D, dt_s)
+    return DiscreteStateSpace(cascade.A, cascade.B, cascade.C, cascade.D, dt_s)
 
 
 def internal_model_q(harmonics_hz, bandwidth_rad_s: float, dt_s: float) -> DiscreteStateSpace:

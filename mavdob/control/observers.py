@@ -28,8 +28,10 @@ from mavdob.control.filters import (
     design_bank,
     high_frequency_gain,
     internal_model_q,
+    notch_filter,
     notch_sensitivity,
     proposed_q,
+    series,
     type2_q,
 )
 
@@ -73,11 +75,17 @@ def acceleration_dob_axis(kind: str, spec: ObserverSpec, axis: str, dt_s: float)
     itself (no delay), while mu_k acts on the mean of d over [t_k, t_k+1], which leads d(t_k) by
     half a period.  G = (1 + z)/2 (1 - S_d(z)) is 1 - S_d (unit gain, zero phase at each
     harmonic) advanced by half a sample: at a harmonic, G = exp(j w dt/2) cos(w dt/2), within
-    (w dt)^2/12 of the period mean (0.8 % at 50 Hz and 1 kHz)."""
+    (w dt)^2/12 of the period mean (0.8 % at 50 Hz and 1 kHz).  Then, if the axis has
+    ``internal_model_blocked_hz``, notched there (``filters.notch_filter``)."""
     if kind == "internal-model":
         s = notch_sensitivity(*_internal_model(spec, axis, dt_s))
         n = s.A.shape[0]
-        return DiscreteStateSpace(s.A, s.B, -s.C @ (np.eye(n) + s.A) / 2.0, -s.C @ s.B / 2.0, dt_s)
+        g = StateSpace(s.A, s.B, -s.C @ (np.eye(n) + s.A) / 2.0, -s.C @ s.B / 2.0)
+        blocked = getattr(spec.internal_model_blocked_hz, axis)
+        if blocked:
+            b = notch_filter(blocked, getattr(spec.internal_model_bandwidth_rad_s, axis), dt_s)
+            g = series(g, StateSpace(b.A, b.B, b.C, b.D))  # a cascade: the same algebra in discrete time
+        return DiscreteStateSpace(g.A, g.B, g.C, g.D, dt_s)
     q = q_filter(kind, spec, axis)
     return None if q is None else _discretise(q, dt_s, spec.discretisation)
 
