@@ -9,6 +9,7 @@ from mavdob.control.filters import (
     design_bank,
     high_frequency_gain,
     internal_model_q,
+    notch_filter,
     notch_sensitivity,
     proposed_q,
     proposed_q_response,
@@ -155,3 +156,11 @@ def test_a_discretised_continuous_q_does_not_have_the_delay_in():
 def test_a_harmonic_at_or_above_nyquist_is_refused():
     with pytest.raises(ValueError, match="Nyquist"):
         notch_sensitivity([600.0], 20.0, 1e-3)
+
+
+def test_notch_filter_removes_its_frequencies_and_passes_slow_ones():
+    hz = (10.0, 20.0, 30.0, 40.0, 50.0)
+    b = notch_filter(hz, 5.0, DT)
+    assert np.all(np.abs(b.freqresp(2 * np.pi * np.array(hz))) < 1e-9)
+    assert abs(b.freqresp([0.0])[0]) == pytest.approx(1.0, abs=1e-12)
+    assert abs(b.freqresp([2 * np.pi * 1.0])[0]) == pytest.approx(1.0, abs=0.01)

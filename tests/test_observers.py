@@ -185,3 +185,13 @@ def test_vbdob_with_one_copy_of_q_is_s_q_and_minus_q(kind):
     from_u = StateSpace(sys.A, sys.B[:, [1]], sys.C, sys.D[:, [1]]).freqresp(w)
     assert np.allclose(from_omega, 1j * w * q.freqresp(w), rtol=1e-9, atol=1e-12)
     assert np.allclose(from_u, -q.freqresp(w), rtol=1e-9, atol=1e-12)
+
+
+def test_abdob_internal_model_x_leaves_out_what_the_tilt_loop_cannot_cancel():
+    """paper.toml blocks 10-50 Hz on x and y: the x estimate holds a slow force but none of eq. (46)."""
+    hz = (10.0, 20.0, 30.0, 40.0, 50.0)
+    f = lambda tk: np.array([0.3 + sum(2 * np.sin(2 * np.pi * h * tk) for h in hz), 0.0, 0.0])  # noqa: E731
+    t, est = run_abdob("internal-model", f, seconds=3.0)
+    sel = t >= 2.0
+    assert np.allclose(est[sel, 0], 0.3, atol=0.01)
+    assert np.all(amplitudes(t, est[:, 0], hz, 2.0) < 1e-3)
