@@ -18,7 +18,7 @@ from mavdob.params import ControllerParams, Gains, VehicleParams
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 AXES = ("x", "y", "z", "phi", "theta", "psi")
-OBSERVER_NAMES = ("none", "conventional", "proposed", "conventional-matched")
+OBSERVER_NAMES = ("none", "conventional", "proposed", "conventional-matched", "type2", "internal-model")
 
 
 class ConfigError(ValueError):
@@ -140,6 +140,12 @@ class ObserverSpec:
     is chosen so that Q is as close to 1 as possible there (``filters.design_bank``).
     conventional-matched: Q = g/(s+g) with g equal to the proposed Q's high-frequency asymptote
     (the same noise gain at high frequency), capped at ``matched_cutoff_max``.
+    type2: Q = (2 tau s + 1)/(tau s + 1)^2 with the same high-frequency asymptote (and cap).
+    internal-model: designed in discrete time at the control rate; its sensitivity has zeros on the
+    unit circle at z = 1 and at each of ``internal_model_harmonics_hz``, each notch about
+    ``internal_model_bandwidth_rad_s`` wide (``filters.notch_sensitivity``); on x, y and z its
+    estimate is also notched at ``internal_model_blocked_hz``: disturbances the loop cannot cancel
+    (10-50 Hz forces through the tilt loop), which the estimate would only pass on to the attitude.
     """
 
     conventional_cutoff: Axes6 = Axes6(5.0, 5.0, 30.0, 30.0, 30.0, 30.0)
@@ -147,6 +153,9 @@ class ObserverSpec:
     proposed_g0: Axes6 = Axes6(5.0, 5.0, 30.0, 30.0, 30.0, 30.0)
     proposed_harmonics_hz: HarmonicsSpec = HarmonicsSpec()
     matched_cutoff_max: Axes6 = Axes6(1e9, 1e9, 1e9, 1e9, 1e9, 1e9)
+    internal_model_harmonics_hz: HarmonicsSpec = HarmonicsSpec()
+    internal_model_bandwidth_rad_s: Axes6 = Axes6(5.0, 5.0, 30.0, 30.0, 30.0, 30.0)
+    internal_model_blocked_hz: HarmonicsSpec = HarmonicsSpec()
     discretisation: str = _f("bilinear", choices=("bilinear", "zoh", "foh"))
 
 
@@ -304,6 +313,15 @@ def scenario_from_dict(data: dict, where: str = "<dict>") -> Scenario:
     v = scenario.vehicle
     if v.omega_min_rad_s >= v.omega_max_rad_s:
         raise ConfigError(f"{where}: 'vehicle.omega_min_rad_s' must be below 'vehicle.omega_max_rad_s'")
+    nyquist_hz = 0.5 * scenario.control_rate_hz
+    for key in ("internal_model_harmonics_hz", "internal_model_blocked_hz"):
+        for axis in AXES:
+            for i, f in enumerate(getattr(getattr(scenario.observers, key), axis)):
+                if not 0.0 < f < nyquist_hz:
+                    raise ConfigError(
+                        f"{where}: 'observers.{key}.{axis}[{i}]' must be a float in "
+                        f"(0, {nyquist_hz:g}) (below the Nyquist frequency of control_rate_hz), got {f!r}"
+                    )
     c = scenario.controller
     if c.mu_z_plus_g_min_m_s2 >= c.mu_z_plus_g_max_m_s2:
         raise ConfigError(

@@ -7,6 +7,7 @@ the (command-filtered) desired angles the controller used at that sample.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -31,6 +32,9 @@ PAPER_TABLE2 = {
     },
 }
 ERROR_CHANNELS = (("x", "m"), ("y", "m"), ("z", "m"), ("phi", "deg"), ("theta", "deg"), ("psi", "deg"))
+# The disturbance estimates: F_hat (m/s^2) and tau_hat (rad/s^2), the columns of RunResult.estimate.
+ESTIMATE_CHANNELS = (("x", "m_s2"), ("y", "m_s2"), ("z", "m_s2"), ("phi", "rad_s2"), ("theta", "rad_s2"),
+                     ("psi", "rad_s2"))
 METRIC_KEYS = tuple(f"{kind}_{axis}_{unit}" for axis, unit in ERROR_CHANNELS for kind in ("rms", "max"))
 # A run whose position error passes this, or whose attitude passes 90 deg, has left hover for good.
 DIVERGED_POSITION_M = 100.0
@@ -84,8 +88,13 @@ def left_hover(setpoint_m, state) -> bool:
             or abs(z - s[2]) > DIVERGED_POSITION_M or abs(s[6]) > DIVERGED_ANGLE_RAD or abs(s[7]) > DIVERGED_ANGLE_RAD)
 
 
-def run_inprocess(scenario: Scenario, observer: str, seed: int | None = None) -> RunResult:
-    """Fly ``scenario`` with one observer, simulator and controller in this process."""
+def run_inprocess(scenario: Scenario, observer: str, seed: int | None = None,
+                  command_delay_steps: int = 0) -> RunResult:
+    """Fly ``scenario`` with one observer, simulator and controller in this process.
+
+    ``command_delay_steps``: each rotor command reaches the rotors that many control periods late
+    (the first ones hold the first command), while the controller believes it applied at once: an
+    extra delay in the loop at the actuator, where ``studies.analysis`` breaks it for the margins."""
     rng = np.random.default_rng(scenario.seed if seed is None else seed)
     sim = Simulator(scenario, rng)
     core = ControllerCore.from_scenario(scenario, observer)
@@ -95,10 +104,16 @@ def run_inprocess(scenario: Scenario, observer: str, seed: int | None = None) ->
     est, omega, sat = np.zeros((n, 6)), np.zeros((n, 4)), np.zeros(n, dtype=bool)
     setpoint = tuple(float(c) for c in scenario.reference.setpoint_m)
     diverged = None
+    pending: list = []
     k = 0
     for k in range(n):
         t = sim.t_s
         cmd = core.update(sim.measure())
+        if command_delay_steps:
+            pending.append(cmd)
+            cmd = pending[max(0, len(pending) - 1 - command_delay_steps)]
+            if len(pending) > command_delay_steps:
+                pending.pop(0)
         tel = core.telemetry
         state = sim.state
         states[k], euler_d[k], dist[k] = state, tel.euler_d_rad, sim.disturbance(t)
@@ -158,18 +173,43 @@ def summarize_errors(t_s, error, saturated, settle_time_s: float, diverged_at_s:
     return out
 
 
-def summarize(result: RunResult, settle_time_s: float) -> dict:
-    """Table II entries of one in-process run (see ``summarize_errors``)."""
-    return summarize_errors(result.t_s, result.error, result.saturated, settle_time_s, result.diverged_at_s)
+def summarize(result: RunResult, settle_time_s: float, quiet: RunResult | None = None) -> dict:
+    """Table II entries of one in-process run (see ``summarize_errors``), and the RMS of the attitude
+    angles themselves after the settling time (rms_<angle>_motion_deg_settled).  With ``quiet``, the same
+    scenario and seed flown without the disturbance, also the noise of each disturbance estimate:
+    its standard deviation there over t >= settle_time_s, under noise_<axis>_<unit> (the sensor
+    noise the observer feeds into the control; with the disturbance on, the estimate also holds
+    the couplings' responses, which are not noise)."""
+    out = summarize_errors(result.t_s, result.error, result.saturated, settle_time_s, result.diverged_at_s)
+    if out["status"] != "diverged":
+        # How much the vehicle itself moves (the error rows measure tracking of the desired angles).
+        sel = result.t_s >= settle_time_s
+        for i, axis in enumerate(("phi", "theta", "psi")):
+            angle = np.degrees(result.euler_rad[sel, i])
+            out[f"rms_{axis}_motion_deg_settled"] = float(np.sqrt(np.mean(angle**2))) if angle.size else None
+    if quiet is not None and quiet.diverged_at_s is None:
+        sel = quiet.t_s >= settle_time_s
+        for i, (axis, unit) in enumerate(ESTIMATE_CHANNELS):
+            out[f"noise_{axis}_{unit}"] = float(np.std(quiet.estimate[sel, i])) if sel.any() else None
+    return out
 
 
-def table2(scenario: Scenario, observers, runner=run_inprocess) -> dict:
-    """Run every observer on the same scenario (same seed: the same noise) -> the Table II JSON."""
+def without_disturbance(scenario: Scenario) -> Scenario:
+    """The same scenario (vehicle, noise, seed) with every disturbance scaled to zero."""
+    return dataclasses.replace(scenario, disturbance=dataclasses.replace(scenario.disturbance, scale=0.0))
+
+
+def table2(scenario: Scenario, observers, runner=run_inprocess, estimate_noise: bool = False) -> dict:
+    """Run every observer on the same scenario (same seed: the same noise) -> the Table II JSON.
+
+    ``estimate_noise``: also fly each observer in process without the disturbance, for the
+    estimates' noise rows (``summarize``)."""
     results = {obs: runner(scenario, obs) for obs in observers}
+    quiet = {obs: run_inprocess(without_disturbance(scenario), obs) if estimate_noise else None for obs in observers}
     return {
         "scenario": scenario.name,
         "settle_time_s": scenario.settle_time_s,
-        "observers": {obs: summarize(r, scenario.settle_time_s) for obs, r in results.items()},
+        "observers": {obs: summarize(r, scenario.settle_time_s, quiet[obs]) for obs, r in results.items()},
     }, results
 
 
@@ -184,7 +224,8 @@ def _cell(summary: dict, key: str) -> str:
 def format_table2(table: dict, paper: bool = True) -> str:
     """Table II's layout: one row per criterion, the paper's numbers beside ours."""
     observers = list(table["observers"])
-    labels = {"none": "none", "conventional": "conv", "proposed": "prop", "conventional-matched": "conv-match"}
+    labels = {"none": "none", "conventional": "conv", "proposed": "prop", "conventional-matched": "conv-match",
+              "internal-model": "int-model"}
     head = ["criterion"] + (["paper DOB", "paper prop"] if paper else [])
     head += [labels.get(o, o) for o in observers] + [f"{labels.get(o, o)} t>{table['settle_time_s']:g}s" for o in observers]
     rows = [head]
@@ -196,6 +237,17 @@ def format_table2(table: dict, paper: bool = True) -> str:
             row += [f"{PAPER_TABLE2['conventional'][key]:.4g}", f"{PAPER_TABLE2['proposed'][key]:.4g}"]
         row += [_cell(table["observers"][o], key) for o in observers]
         row += [_cell(table["observers"][o], key + "_settled") for o in observers]
+        rows.append(row)
+    # Settled-only rows, in the settled columns: the attitude motion and the estimates' noise.
+    settled_rows = [(f"rms_{a}_motion_deg_settled", f"RMS {a} itself (deg)") for a in ("phi", "theta", "psi")]
+    settled_rows += [(f"noise_{axis}_{unit}", f"noise {'F' if unit == 'm_s2' else 'tau'}_hat_{axis} "
+                      f"({unit.replace('_s2', '/s^2')})") for axis, unit in ESTIMATE_CHANNELS]
+    for key, label in settled_rows:
+        if not any(key in s for s in table["observers"].values()):
+            continue
+        row = [label]
+        row += [""] * ((2 if paper else 0) + len(observers))
+        row += ["-" if key not in table["observers"][o] else _cell(table["observers"][o], key) for o in observers]
         rows.append(row)
     widths = [max(len(r[i]) for r in rows) for i in range(len(head))]
     lines = ["  ".join(c.rjust(w) if j else c.ljust(w) for j, (c, w) in enumerate(zip(r, widths))) for r in rows]
