@@ -1,7 +1,8 @@
 """Signals exchanged between the vehicle (simulated or real) and the controller core.
 
 Shared vocabulary: the simulator produces :class:`Measurement`, the controller core consumes it
-and returns :class:`RotorCommand`.  Everything is in the paper's frames: world North-West-Up,
+and returns :class:`RotorCommand`; the supervisor reads
+:class:`StateEstimate`.  Everything is in the paper's frames: world North-West-Up,
 body Forward-Left-Up (``frames.py``); the MAVLink link converts to and from NED/FRD.
 """
 
@@ -26,6 +27,19 @@ class Measurement:
     time_s: float
     specific_force_body_m_s2: np.ndarray
     omega_body_rad_s: np.ndarray
+    euler_rad: np.ndarray
+    pos_world_m: np.ndarray
+    vel_world_m_s: np.ndarray
+
+
+@dataclass
+class StateEstimate:
+    """Where the vehicle is, as a state message (or an estimator) gives it: no IMU.
+
+    euler_rad: (phi, theta, psi), ZYX angles of the FLU body in the NWU world.
+    pos_world_m, vel_world_m_s: position and velocity in the NWU world.
+    """
+
     euler_rad: np.ndarray
     pos_world_m: np.ndarray
     vel_world_m_s: np.ndarray

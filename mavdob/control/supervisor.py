@@ -1,0 +1,173 @@
+"""The supervisor: which command answers a sample, when the state goes stale or was never trusted.
+
+Pure computation: one call per sample, with the sample's time, its gyro and accelerometer, the
+latest state (``signals.StateEstimate``, paper frames) and that state's age.  The controller node
+(``mavdob/link/node.py``) decodes the messages, asks the supervisor, and runs or rebuilds the
+``ControllerCore`` as the answer says.  The numerics are ``mavdob/control/failsafe.py``.
+
+Modes (``FailsafeParams``).  The state's age is the sample's time minus the time stamp of the
+state it would fly on, on the sample clock (in real time that is the wall clock, so one rule
+serves lockstep and real time).
+  * age <= state_timeout_s (0.05 s): fresh, mode "normal" (the core runs);
+  * state_timeout_s < age <= state_timeout_s + hold_s (0.2 s): mode "hold".  The last command
+    computed on fresh data is sent again (at start-up: hover), and the core is frozen;
+  * beyond that, or with no state at all for that long after the session's first sample: mode
+    "failsafe".  The attitude is dead-reckoned from the last fresh one with the gyro, and the
+    vertical speed from the last fresh one with the accelerometer (from level and at rest if
+    there never was a state).  The command is level attitude (PD, 10 rad/s, critically damped,
+    on the nominal inertia; yaw rate damped), and a descent at 0.5 m/s: a PI on the vertical
+    speed (6 /s, 9 /s^2, so that the nominal mass's error is taken up), as a thrust bounded to
+    0.5-1.2 nominal hover thrusts and divided by cos(roll) cos(pitch);
+  * recovery: with a fresh state again the failsafe brakes the vehicle to a stop on the measured
+    velocity (2 /s, tilting at most 0.2 rad, vertical speed target 0).  Once the state has been
+    fresh, and the speed below recover_speed_m_s (0.1 m/s), for recover_s (0.05 s) on end, the
+    core is rebuilt (fresh filters and observers, as at start-up) and flies again.  It starts with
+    its set point where the vehicle is, and the set point then moves back to the scenario's at
+    return_speed_m_s (0.05 m/s).  The core is never handed a large position or velocity error.
+    With Table I's gains and the proposed observer (realistic scenario, in process), fresh cores
+    diverged when started 0.5 m off in x and y, or 1 m low and 0.3 m to the side, or 0.2 m to the
+    side while descending at 0.2 m/s.  Out of "hold" (fresh data back within the hold time) the
+    core just resumes, with its state and set point from before the gap;
+  * taking over: the first fresh state of a session (a controller started, or restarted mid-flight,
+    while the vehicle flies) is flown by a fresh core at the scenario's set point only when it is
+    within takeover_offset_m (0.1 m) of it and slower than takeover_speed_m_s (0.15 m/s).  Otherwise
+    the session starts in the failsafe's brake-and-recapture path above, for the reason just given.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from mavdob.control.failsafe import DeadReckoning, FailsafeLaw, FailsafeParams, setpoint_toward
+from mavdob.params import VehicleParams
+from mavdob.signals import StateEstimate
+
+# Modes of the answer to a sample (the node's record "mode")
+MODE_NORMAL, MODE_HOLD, MODE_FAILSAFE, MODE_STARTUP = 0, 1, 2, 3
+MODE_NAMES = {MODE_NORMAL: "normal", MODE_HOLD: "hold", MODE_FAILSAFE: "failsafe", MODE_STARTUP: "startup"}
+
+# Transitions a Decision reports (None: the mode did not change, or changed without news)
+HOLD = "hold"  # normal/startup -> hold: the state went stale
+HOLD_OVER = "hold-over"  # hold -> normal: fresh again within the hold time, the core resumes
+FAILSAFE = "failsafe"  # -> failsafe: the state is too old, or never came
+RECAPTURE = "recapture"  # startup -> failsafe: the first fresh state is far from the set point or moving
+RECOVERED = "recovered"  # failsafe -> normal: rebuild the core with its set point at Decision.setpoint_m
+
+
+@dataclass
+class Decision:
+    """What answers one sample.
+
+    mode: MODE_*.  event: one of the transitions above, or None.  detail: why, for a log line.
+    omega_rad_s: the failsafe's rotor speeds (rad/s), in mode failsafe only.
+    setpoint_m: on RECOVERED, the rebuilt core's set point (NWU, m): where the vehicle is.
+    """
+
+    mode: int
+    event: str | None = None
+    detail: str = ""
+    omega_rad_s: np.ndarray | None = None
+    setpoint_m: np.ndarray | None = None
+
+
+class Supervisor:
+    """The mode machine of the module docstring for one nominal vehicle and one set point."""
+
+    def __init__(self, params: FailsafeParams, vehicle: VehicleParams, setpoint_m, yaw_setpoint_rad: float = 0.0):
+        self.params = params
+        self.vehicle = vehicle
+        self.setpoint_m = np.array(setpoint_m, dtype=float)
+        self.reckoning = DeadReckoning(params, vehicle.gravity_m_s2, yaw_setpoint_rad)
+        self.law = FailsafeLaw(params, vehicle)
+        self.reset()
+
+    def reset(self) -> None:
+        """A new session: no sample seen, no state, mode startup."""
+        self.mode = MODE_STARTUP
+        self.session_first_usec: int | None = None
+        self.fresh_since_usec: int | None = None
+        self.core_has_flown = False  # whether this session has had a mode "normal" yet (see "taking over")
+        self.reckoning.reset()
+        self.law.reset()
+
+    def sample_seen(self, t_usec: int) -> None:
+        """Every new sample of the session, also those answered before the core exists: the wait
+        for a first state counts from the first."""
+        if self.session_first_usec is None:
+            self.session_first_usec = t_usec
+
+    def is_fresh(self, age_us: int | None) -> bool:
+        return age_us is not None and age_us <= self.params.state_timeout_s * 1e6
+
+    def step(self, t_usec: int, omega_body_rad_s, specific_force_body_m_s2, state: StateEstimate | None,
+             age_us: int | None) -> Decision:
+        """The mode of sample t_usec, and the failsafe command when that is the answer.
+
+        state: the latest state (None: none yet this session); age_us: its age at t_usec (µs)."""
+        self.sample_seen(t_usec)
+        fresh = self.is_fresh(age_us)
+        fresh_state = state if fresh else None
+        if fresh_state is not None:
+            self.reckoning.update(t_usec, omega_body_rad_s, specific_force_body_m_s2,
+                                  fresh_state.euler_rad, fresh_state.vel_world_m_s[2])
+        else:
+            self.reckoning.update(t_usec, omega_body_rad_s, specific_force_body_m_s2)
+        decision = self._next_mode(t_usec, fresh, age_us, state)
+        if decision.mode == MODE_FAILSAFE:
+            if self.mode != MODE_FAILSAFE:
+                self.law.reset()
+            dr = self.reckoning
+            decision.omega_rad_s = self.law.omega(dr.euler_rad, dr.vz_m_s, omega_body_rad_s, dr.dt_s,
+                                                  None if fresh_state is None else fresh_state.vel_world_m_s)
+        self.mode = decision.mode
+        self.core_has_flown = self.core_has_flown or decision.mode == MODE_NORMAL
+        return decision
+
+    def returning_setpoint(self, setpoint_m, dt_us: int) -> np.ndarray:
+        """The core's set point one period of dt_us later, on its way back to the scenario's."""
+        return setpoint_toward(setpoint_m, self.setpoint_m, self.params.return_speed_m_s * dt_us * 1e-6)
+
+    def takeover_ok(self, state: StateEstimate) -> bool:
+        """Whether a fresh core at the set point may fly from this state (module docstring, "taking over")."""
+        offset = float(np.linalg.norm(np.asarray(state.pos_world_m, dtype=float) - self.setpoint_m))
+        speed = float(np.linalg.norm(state.vel_world_m_s))
+        return offset <= self.params.takeover_offset_m and speed <= self.params.takeover_speed_m_s
+
+    def _next_mode(self, t: int, fresh: bool, age_us: int | None, state: StateEstimate | None) -> Decision:
+        fs, mode = self.params, self.mode
+        stale_after_us = (fs.state_timeout_s + fs.hold_s) * 1e6
+        if fresh:
+            if not self.core_has_flown and mode != MODE_FAILSAFE and not self.takeover_ok(state):
+                offset = np.asarray(state.pos_world_m, dtype=float) - self.setpoint_m
+                return Decision(MODE_FAILSAFE, RECAPTURE,
+                                f"first state {float(np.linalg.norm(offset)):.2f} m from the set point, moving at "
+                                f"{float(np.linalg.norm(state.vel_world_m_s)):.2f} m/s")
+            if mode == MODE_FAILSAFE:
+                # hand back once the state has been fresh, and the vehicle slow, for recover_s on end
+                if float(np.linalg.norm(state.vel_world_m_s)) > fs.recover_speed_m_s:
+                    self.fresh_since_usec = None
+                    return Decision(MODE_FAILSAFE)
+                if self.fresh_since_usec is None:
+                    self.fresh_since_usec = t
+                if t - self.fresh_since_usec < fs.recover_s * 1e6:
+                    return Decision(MODE_FAILSAFE)
+                self.fresh_since_usec = None
+                return Decision(MODE_NORMAL, RECOVERED,
+                                f"fresh state and below {fs.recover_speed_m_s:g} m/s for {fs.recover_s:g} s",
+                                setpoint_m=np.array(state.pos_world_m, dtype=float))
+            return Decision(MODE_NORMAL, HOLD_OVER if mode == MODE_HOLD else None)
+        self.fresh_since_usec = None
+        if age_us is None:  # no state in this session yet
+            waited_us = t - self.session_first_usec
+            if waited_us <= stale_after_us and mode != MODE_FAILSAFE:
+                return Decision(MODE_STARTUP)
+            reason = f"no state {waited_us * 1e-6:.3f} s after the first sample"
+        elif age_us <= stale_after_us:
+            if mode in (MODE_FAILSAFE, MODE_HOLD):
+                return Decision(mode)
+            return Decision(MODE_HOLD, HOLD, f"state {age_us * 1e-3:.0f} ms old")
+        else:
+            reason = f"state {age_us * 1e-3:.0f} ms old"
+        return Decision(MODE_FAILSAFE, FAILSAFE if mode != MODE_FAILSAFE else None, reason)

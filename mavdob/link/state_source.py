@@ -1,0 +1,124 @@
+"""Where the controller's attitude, position and velocity come from: the latest state messages.
+
+``StateSource`` keeps the latest ATTITUDE, LOCAL_POSITION_NED and HIL_STATE_QUATERNION of a session
+and gives, for a sample time, the state to fly on (``codec.StateSample``, paper frames) and its age:
+  * "attitude": ATTITUDE + LOCAL_POSITION_NED, stamped with the older of the two, at their
+    millisecond resolution;
+  * "hil-state": HIL_STATE_QUATERNION (microseconds);
+  * "auto": HIL_STATE_QUATERNION while it is fresh (no older than ``state_timeout_s``); when it goes
+    stale, or never came, whichever of the two is younger, so that a stream that stops does not
+    pin the controller to it while the other still flows.
+``propagated`` brings an older state forward to the sample time with the sample's gyro (eq. 11)
+and the state's own velocity.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Callable
+
+import numpy as np
+
+from mavdob.control.laws import euler_rates
+from mavdob.link import codec
+
+STATE_SOURCES = ("auto", "attitude", "hil-state")
+HIL, ATTITUDE = "hil-state", "attitude"
+
+
+class StateSource:
+    """The latest state of one session (module docstring).
+
+    home: the NWU origin of HIL_STATE_QUATERNION's lat/lon/alt, or "first": the first one is
+    taken to be at ``initial_position_m``.  ``counts(kind, age_us)`` is called for every state
+    handed out (kind HIL or ATTITUDE)."""
+
+    def __init__(self, source: str, home, initial_position_m, state_timeout_s: float,
+                 log: Callable[[str], None], counts: Callable[[str, int], None]):
+        if source not in STATE_SOURCES:
+            raise ValueError(f"state_source must be one of {STATE_SOURCES}, got {source!r}")
+        self.source = source
+        self.home = home
+        self.initial_position_m = initial_position_m
+        self.state_timeout_us = state_timeout_s * 1e6
+        self.log = log
+        self.counts = counts
+        self.switches = 0  # auto: changes of the source flown on
+        self.reset()
+
+    def reset(self) -> None:
+        self.attitude = None
+        self.position = None
+        self.hil_state = None
+        self._hil_cache: tuple[Any, codec.StateSample] | None = None
+        self.used: str | None = None  # the source of the last state handed out
+
+    def on_message(self, kind: str, msg: Any) -> None:
+        if kind == "ATTITUDE":
+            self.attitude = msg
+        elif kind == "LOCAL_POSITION_NED":
+            self.position = msg
+        elif kind == "HIL_STATE_QUATERNION":
+            self.hil_state = msg
+
+    def _from_hil(self, sample_usec: int) -> tuple[codec.StateSample, int] | None:
+        msg = self.hil_state
+        if msg is None:
+            return None
+        if self._hil_cache is None or self._hil_cache[0] is not msg:
+            if self.home == "first":
+                self.home = codec.home_from_hil_state(msg, self.initial_position_m)
+                self.log(f"home from the first HIL_STATE_QUATERNION: {self.home}")
+            self._hil_cache = (msg, codec.decode_hil_state_quaternion(msg, self.home))
+        state = self._hil_cache[1]
+        return state, sample_usec - state.time_usec
+
+    def _from_attitude(self, sample_usec: int) -> tuple[codec.StateSample, int] | None:
+        if self.attitude is None or self.position is None:
+            return None
+        state = codec.state_from_attitude_position(self.attitude, self.position)
+        # ATTITUDE carries milliseconds: compare at that resolution
+        return state, (sample_usec // 1000) * 1000 - state.time_usec
+
+    def latest(self, sample_usec: int) -> tuple[codec.StateSample | None, int | None]:
+        """(state, age in µs at sample_usec) from the source chosen, or (None, None) without one."""
+        if self.source == HIL:
+            kind, got = HIL, self._from_hil(sample_usec)
+        elif self.source == ATTITUDE:
+            kind, got = ATTITUDE, self._from_attitude(sample_usec)
+        else:
+            kind, got = HIL, self._from_hil(sample_usec)
+            if got is None or got[1] > self.state_timeout_us:
+                other = self._from_attitude(sample_usec)
+                if other is not None and (got is None or other[1] < got[1]):
+                    kind, got = ATTITUDE, other
+        if got is None:
+            return None, None
+        if self.source == "auto" and self.used is not None and kind != self.used:
+            self.switches += 1
+            if self.switches <= 10:
+                self.log(f"state from {'HIL_STATE_QUATERNION' if kind == HIL else 'ATTITUDE + LOCAL_POSITION_NED'} "
+                         f"now (the other is {got[1] * 1e-3:.0f} ms old or older)")
+        self.used = kind
+        self.counts(kind, got[1])
+        return got
+
+    def propagated(self, state: codec.StateSample, omega_body_rad_s: np.ndarray, t: int) -> tuple[codec.StateSample, bool]:
+        """The state brought forward to the sample time t when its messages are older (one was
+        lost, or a stream runs slower than HIL_SENSOR): the attitude through eq. (11) with this
+        sample's gyro, the position with its own velocity.  Ages at the resolution of the
+        messages (milliseconds for ATTITUDE and LOCAL_POSITION_NED).  Returns (state, whether it moved)."""
+        if self.used == HIL:  # HIL_STATE_QUATERNION: one time stamp
+            age_att = age_pos = (t - state.time_usec) * 1e-6
+        else:
+            t_ms = t // 1000
+            age_att = (t_ms - int(self.attitude.time_boot_ms)) * 1e-3
+            age_pos = (t_ms - int(self.position.time_boot_ms)) * 1e-3
+        if age_att <= 0.0 and age_pos <= 0.0:
+            return state, False
+        euler, pos = state.euler_nwu_rad, state.pos_nwu_m
+        if age_att > 0.0:
+            euler = euler + euler_rates(euler, omega_body_rad_s) * age_att
+        if age_pos > 0.0:
+            pos = pos + state.vel_nwu_m_s * age_pos
+        return dataclasses.replace(state, euler_nwu_rad=euler, pos_nwu_m=pos), True
