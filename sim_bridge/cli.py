@@ -41,6 +41,8 @@ carry finite controls in [-1, 1].  Of COMMAND_LONG only SET_MESSAGE_INTERVAL for
 above is honoured.  Everything else is dropped and counted by reason: see the status line (every
 --status-every s), the final line and "link" in --json.
 time_usec of sample k is 1 + k * round(1e6 / rate) µs (never 0: MAVLink's "no time stamp").
+ready: once every kernel is loaded and the link is open it prints 'mavdob-sim: ready, ...' on stderr
+and creates --ready-file (what a starter waits for).
 exit status: 0 done (or stopped by SIGINT/SIGTERM, outputs written), 1 diverged, 2 bad arguments,
 3 no controller, 4 the controller closed the TCP connection, 5 the controller was lost.
 """
@@ -103,7 +105,27 @@ def build_parser() -> argparse.ArgumentParser:
                    help="after the first answer, stop with status 5 when nothing has come from the controller "
                         "for this many wall seconds (default: 30)")
     add_link_arguments(p, DEFAULT_SIMULATOR_ALLOW, "controller (who may command the rotors)")
+    p.add_argument("--ready-file", type=Path, metavar="PATH",
+                   help="once every kernel is loaded and the link is open, create this file (atomically; JSON: pid, "
+                        "connect, kernels_s), after the 'ready' line on stderr: what a starter should wait for")
     return p
+
+
+def load_simulator_kernels(scenario) -> float:
+    """Load (or, on a fresh install, compile) the simulator's kernels now; returns the seconds taken.
+
+    A throwaway ``Simulator`` preloads the ones it calls (``simulator.sample`` and ``advance``,
+    ``disturbances.periodic``); importing ``mavdob.frames`` loads the codec's (``rotation_zyx``,
+    ``wrap_pi``).  Its own generator: the flight's noise draws are untouched."""
+    import time
+
+    import numpy as np
+
+    start = time.perf_counter()
+    from .simulator import Simulator
+
+    Simulator(scenario, np.random.default_rng(0))
+    return time.perf_counter() - start
 
 
 def main(argv=None) -> int:
@@ -124,6 +146,7 @@ def main(argv=None) -> int:
 
     from mavdob.link.connection import open_process_link, serve
     from mavdob.link.guard import SIMULATOR
+    from mavdob.link.readiness import announce_ready
     from mavdob.link.signing import SIMULATOR_LINK_ID
 
     from .bridge import SIM_COMPONENT_ID, SIM_SYSTEM_ID, BridgeOptions, SimBridge
@@ -145,13 +168,21 @@ def main(argv=None) -> int:
         controller_timeout_s=args.controller_timeout,
         status_every_s=args.status_every,
     )
+    # Every kernel first (a fresh install compiles them here), then the socket, then "ready".
+    kernels_s = load_simulator_kernels(scenario)
     opened = open_process_link(args, SIM_SYSTEM_ID, SIM_COMPONENT_ID, SIMULATOR, SIMULATOR_LINK_ID, log, "mavdob-sim")
     if opened is None:
         return 2
     conn, guard = opened
     bridge = SimBridge(conn, scenario, scenario.seed if args.seed is None else args.seed, options, log=log, guard=guard)
 
-    code, summary = serve(conn, bridge, bridge.run, args.tlog, args.json, args.record)
+    def fly() -> int:
+        # inside serve: the signal handlers are in place before anyone is told to start
+        announce_ready("mavdob-sim", args.connect, kernels_s, args.ready_file,
+                       lambda text: print(text, file=sys.stderr, flush=True))
+        return bridge.run()
+
+    code, summary = serve(conn, bridge, fly, args.tlog, args.json, args.record)
     rate_text = f"{summary['steps_per_s']:.0f} steps/s" if summary["steps_per_s"] else "-"
     print(
         f"mavdob-sim: {summary['status']}: {summary['steps']}/{summary['steps_planned']} steps in "

@@ -17,9 +17,14 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 
-from mavdob.link.node import MODE_FAILSAFE, MODE_HOLD, MODE_NORMAL, MODE_STARTUP
-from test_guard import ControllerHarness, Relay, SimHarness, free_udp_port, parse_all, parser, spawn, stop, wait_bound
+from mavdob.link import codec
+from mavdob.link.node import FailsafeParams, MODE_FAILSAFE, MODE_HOLD, MODE_NORMAL, MODE_STARTUP
+from pymavlink.dialects.v20 import common
+from sim_bridge.bridge import MSG_HIL_STATE_QUATERNION
+from test_guard import (ControllerHarness, Relay, SimHarness, free_udp_port, pack, parse_all, parser, spawn, spawn_ready,
+                        stop, wait_until)
 
 BLACKOUT_MS = (1000, 2200)  # ATTITUDE and LOCAL_POSITION_NED stamped in [1.0, 2.2) s of sim time are lost
 
@@ -49,12 +54,11 @@ def test_controller_holds_then_fails_safe_then_recovers_when_state_is_lost(tmp_p
     ctl_port = free_udp_port()
     relay = Relay(ctl_port, _state_blackout_hook())
     f = {k: tmp_path / k for k in ("ctl.json", "ctl.npz", "sim.json", "sim.npz", "ctl.log", "sim.log")}
-    ctl = spawn(["-m", "mavdob", "controller", "--connect", f"udpin:127.0.0.1:{ctl_port}", "--scenario", "realistic",
-                 "--rate", "1000", "--json", str(f["ctl.json"]), "--record", str(f["ctl.npz"]), "--max-runtime", "90"],
-                f["ctl.log"])
-    sim = None
+    ctl = sim = None
     try:
-        wait_bound(ctl_port, ctl, f["ctl.log"])
+        ctl = spawn_ready(["-m", "mavdob", "controller", "--connect", f"udpin:127.0.0.1:{ctl_port}", "--scenario",
+                           "realistic", "--rate", "1000", "--json", str(f["ctl.json"]), "--record", str(f["ctl.npz"]),
+                           "--max-runtime", "90"], f["ctl.log"])
         sim = spawn(["-m", "sim_bridge", "--connect", f"udpout:127.0.0.1:{relay.port}", "--scenario", "realistic",
                      "--duration", "4.0", "--json", str(f["sim.json"]), "--record", str(f["sim.npz"]),
                      "--reply-timeout", "10"], f["sim.log"])
@@ -212,9 +216,8 @@ def test_controller_killed_mid_flight_and_restarted_the_simulator_flies_on(tmp_p
     f = _files(tmp_path, ("ctl1", "ctl2", "sim"))
     procs = []
     try:
-        ctl1 = spawn(_controller(port, f, "ctl1"), f["ctl1.log"])
+        ctl1 = spawn_ready(_controller(port, f, "ctl1"), f["ctl1.log"])
         procs.append(ctl1)
-        wait_bound(port, ctl1, f["ctl1.log"])
         sim = spawn(_simulator(port, f, "sim", 4.0, ["--reply-timeout", "30"]), f["sim.log"])
         procs.append(sim)
         _wait_for_step(f["sim.log"], sim, 300)
@@ -242,7 +245,11 @@ def test_controller_killed_mid_flight_and_restarted_the_simulator_flies_on(tmp_p
     assert "lost: nothing accepted" in log and "back after" in log
     c2 = json.loads(f["ctl2.json"].read_text())
     assert c2["first_sample_usec"] > killed_at * 1000  # the new controller joined mid-flight
-    assert c2["counters"]["core_updates"] == c2["counters"]["samples"] - c2["counters"]["duplicates"]
+    k2 = c2["counters"]
+    # every new sample flown by the core, or (when the vehicle it found was moving faster than 0.1 m/s,
+    # the disturbance can do that in hover) first braked and recaptured
+    assert k2["hold_samples"] == 0 and k2["recoveries"] == k2["recapture_starts"] <= 1
+    assert k2["core_updates"] + k2["failsafe_samples"] == k2["samples"] - k2["duplicates"]
     truth = np.load(f["sim.npz"])
     np.testing.assert_array_equal(truth["cmd_t_usec"], truth["t_usec"])  # no step without its answer
     assert np.abs(truth["pos_nwu"] - truth["setpoint_nwu"]).max() < 0.2
@@ -253,9 +260,8 @@ def test_simulator_killed_mid_flight_and_restarted_the_controller_starts_a_new_s
     f = _files(tmp_path, ("ctl", "sim1", "sim2"))
     procs = []
     try:
-        ctl = spawn(_controller(port, f, "ctl", ["--link-timeout", "20", "--status-every", "0.5"]), f["ctl.log"])
+        ctl = spawn_ready(_controller(port, f, "ctl", ["--link-timeout", "20", "--status-every", "0.5"]), f["ctl.log"])
         procs.append(ctl)
-        wait_bound(port, ctl, f["ctl.log"])
         sim1 = spawn(_simulator(port, f, "sim1", 4.0), f["sim1.log"])
         procs.append(sim1)
         _wait_for_step(f["sim1.log"], sim1, 300)
@@ -289,3 +295,126 @@ def test_simulator_killed_mid_flight_and_restarted_the_controller_starts_a_new_s
     assert rec["core_updated"][second].sum() == 1000  # sample 0 too: its ATTITUDE came before it
     truth = np.load(f["sim2.npz"])
     assert np.abs(truth["pos_nwu"] - truth["setpoint_nwu"]).max() < 0.1
+
+
+# --------------------------------------------------------------------------------------------
+# A controller restarted mid-flight (issue 12, item 5)
+
+
+def _restart_mid_flight(failsafe: FailsafeParams, steps_after: int):
+    """realistic at 1 kHz over loopback: controller A flies 0.5 s; then no controller for 0.6 s, the
+    rotors idle as the simulator's do after its hold time (the vehicle falls); then controller B, a
+    fresh node on its own socket, gets the flight.  The simulator is stepped here, sample by sample,
+    on the answers' rotor speeds (decoded as mavdob-sim decodes them).  Returns (B's harness, the
+    true positions and velocities of B's samples)."""
+    a = ControllerHarness(scenario="realistic")
+    sim, vehicle = a.sim.sim, a.scenario.vehicle
+    try:
+        for k in range(500):
+            sim.step(codec.decode_actuator_controls(a.step(k), vehicle).omega_rad_s)
+    finally:
+        a.close()
+    idle = np.full(4, max(vehicle.omega_min_rad_s, 0.0))
+    for k in range(500, 1100):
+        sim.measure()  # the noise draws the simulator makes while nobody answers
+        sim.step(idle)
+    b = ControllerHarness(scenario="realistic", failsafe=failsafe)
+    b.sim = a.sim  # the same flight goes on
+    truth = []
+    for k in range(1100, 1100 + steps_after):
+        truth.append(np.concatenate([sim.state[0:3], sim.state[3:6]]))
+        sim.step(codec.decode_actuator_controls(b.step(k), vehicle).omega_rad_s)
+        if np.linalg.norm(sim.state[0:3] - b.scenario.reference.setpoint_m) > 20.0:
+            break  # diverged: no need to fly on
+    return b, np.array(truth)
+
+
+def test_controller_restarted_mid_flight_brakes_and_recaptures_before_its_core_takes_over():
+    """B's first state is about 1.5 m low and falling at 5 m/s: it brakes first (the failsafe, fresh
+    state; it stops some 6 m low after about 4 s), hands over below 0.1 m/s with the set point where
+    the vehicle stopped, and that set point climbs back at 0.05 m/s.  The same restart with a core
+    taking over at once diverges (17 m off within 2.7 s when we ran it)."""
+    b, truth = _restart_mid_flight(FailsafeParams(), 6000)
+    b.close()  # the node's thread stopped: its record is complete
+    rec, c = b.node.record_arrays(), b.node.counters
+    pos, vel = truth[:, 0:3], truth[:, 3:6]
+    setpoint = np.array(b.scenario.reference.setpoint_m)
+    assert setpoint[2] - pos[0, 2] > 1.0 and vel[0, 2] < -3.0  # the state B starts from
+    assert c.recapture_starts == 1 and c.recoveries == 1 and c.failsafe_entries == 1
+    mode = rec["mode"]
+    handover = int(np.argmax(mode == MODE_NORMAL))
+    assert set(mode[:handover]) == {MODE_FAILSAFE} and set(mode[handover:]) == {MODE_NORMAL}
+    assert 1000 < handover < 5000  # braking from 5 m/s at 0.2 g takes seconds
+    assert np.linalg.norm(vel[handover]) < 0.15
+    stop = pos[handover]
+    # after the hand-over the vehicle stays close to where it stopped, climbing back slowly:
+    # the fresh core never sees a large error
+    after = pos[handover:]
+    assert np.abs(after[:, 0:2] - stop[0:2]).max() < 0.2
+    assert np.all(np.abs(vel[handover:]) < 0.3)
+    flown_s = (len(truth) - handover) * 1e-3
+    climbed = after[-1, 2] - stop[2]
+    assert 0.05 * flown_s - 0.1 < climbed < 0.05 * flown_s + 0.1, (climbed, flown_s)
+    assert b.node.core.setpoint_m[2] == pytest.approx(stop[2] + 0.05 * flown_s, abs=0.02)
+    # without the recapture (a core at the nominal set point at once) the same restart is lost
+    b, truth = _restart_mid_flight(FailsafeParams(takeover_offset_m=1e9, takeover_speed_m_s=1e9), 6000)
+    b.close()
+    assert b.node.counters.recapture_starts == 0 and b.node.counters.failsafe_entries == 0
+    assert np.abs(truth[:, 0:3] - b.scenario.reference.setpoint_m).max() > 3.0
+
+
+# --------------------------------------------------------------------------------------------
+# Where the state comes from, and whose COMMAND_ACK counts (issue 12, items 6 and 8)
+
+
+def _send_without(h, k: int, dropped: tuple[str, ...]):
+    h.send(*[pack(h.tx, m) for m in h.bundle_msgs(k) if m.get_type() not in dropped])
+    return h.answer_to(h.t(k))
+
+
+def test_auto_state_source_falls_back_to_attitude_when_hil_state_goes_stale_and_comes_back():
+    """realistic at 1 kHz, every sample carrying ATTITUDE + LOCAL_POSITION_NED and, for k < 100 and
+    k >= 400, HIL_STATE_QUATERNION.  Without it the controller flies on the other two once it is
+    older than the 50 ms state timeout, so it never holds; with it back it returns to it."""
+    h = ControllerHarness(scenario="realistic")
+    h.sim.streams[MSG_HIL_STATE_QUATERNION].period = 1  # as a SET_MESSAGE_INTERVAL would
+    try:
+        for k in range(500):
+            _send_without(h, k, ("HIL_STATE_QUATERNION",) if 100 <= k < 400 else ())
+    finally:
+        h.close()
+    c = h.node.counters
+    assert set(h.node.record_arrays()["mode"]) == {MODE_NORMAL} and c.hold_entries == 0
+    # HIL_STATE_QUATERNION for k < 150 (stamped 99 ms, fresh to 149 ms) and k >= 400: 250 samples
+    assert c.state_from_hil_state == 250 and c.state_from_attitude == 250
+    assert c.state_source_switches == 2 and c.core_updates == 500
+
+
+def test_only_an_ack_for_our_own_outstanding_request_stops_its_retries():
+    h = ControllerHarness(scenario="realistic", request_hil_state_us=0)
+    d = common
+
+    def ack(command=d.MAV_CMD_SET_MESSAGE_INTERVAL, target=(1, 1)):
+        h.send(pack(h.tx, d.MAVLink_command_ack_message(command, d.MAV_RESULT_ACCEPTED, 0, 0, *target)))
+
+    req = h.node.request
+    try:
+        ack()  # before we asked for anything: unsolicited
+        wait_until(lambda: h.node.counters.unsolicited_acks == 1, what="the unsolicited ACK")
+        assert req.sent == 0 and not req.acked
+        h.step(0)  # the request goes out with the first answer
+        assert req.sent == 1
+        ack(command=d.MAV_CMD_REQUEST_MESSAGE)  # another command
+        ack(target=(42, 1))  # our command, but for another system
+        wait_until(lambda: h.node.counters.unsolicited_acks == 3, what="two foreign ACKs")
+        assert req.outstanding
+        wait_until(lambda: req.sent >= 2, timeout_s=60, what="a retry (1 s of wall time after the first)")
+        ack()  # the answer
+        wait_until(lambda: req.acked, what="the right ACK")
+        ack()  # once answered, a second one answers nothing
+        wait_until(lambda: h.node.counters.unsolicited_acks == 4, what="the second ACK")
+    finally:
+        h.close()
+    s = h.node.summary()
+    assert s["hil_state_request_acked"] and s["counters"]["command_acks"] == {
+        str(d.MAV_CMD_SET_MESSAGE_INTERVAL): d.MAV_RESULT_ACCEPTED, str(d.MAV_CMD_REQUEST_MESSAGE): d.MAV_RESULT_ACCEPTED}

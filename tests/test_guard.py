@@ -34,6 +34,7 @@ from mavdob.config import load_scenario
 from mavdob.link.connection import ConnectError, link_setup, open_link, parse_connect
 from mavdob.link.guard import CONTROLLER, SIMULATOR, AllowList, InboundGuard
 from mavdob.link.node import ControllerNode, FailsafeParams
+from mavdob.link.readiness import wait_ready
 from mavdob.link.signing import CONTROLLER_LINK_ID, SIMULATOR_LINK_ID, enable_on_parser
 from sim_bridge.bridge import BridgeOptions, SimBridge
 
@@ -94,14 +95,15 @@ class ControllerHarness:
     """A ControllerNode running in a thread on a real udpin socket; the test is its simulator."""
 
     def __init__(self, key: bytes | None = None, allow: str = "1:200", scenario: str = "realistic",
-                 rate_hz: float | None = 1000.0, failsafe: FailsafeParams = FailsafeParams(), sender_key: bytes | None = "same"):
+                 rate_hz: float | None = 1000.0, failsafe: FailsafeParams = FailsafeParams(), sender_key: bytes | None = "same",
+                 **node_options):
         self.port = free_udp_port()
         self.logs: list[str] = []
         self.scenario = load_scenario(scenario)
         self.conn = open_link(f"udpin:127.0.0.1:{self.port}", 1, 1)
         guard = link_setup(key, self.conn, AllowList.parse(allow), CONTROLLER, CONTROLLER_LINK_ID, self.logs.append)
         self.node = ControllerNode(self.conn, self.scenario, "proposed", rate_hz=rate_hz, log=self.logs.append,
-                                   guard=guard, failsafe=failsafe)
+                                   guard=guard, failsafe=failsafe, **node_options)
         self.guard = guard
         self.sim = SimBridge(None, self.scenario, seed=1)  # only to build genuine sample bundles
         self.tx = packer(1, 200, key if sender_key == "same" else sender_key, link_id=SIMULATOR_LINK_ID)
@@ -312,25 +314,29 @@ class Relay:
 def spawn(args: list[str], log: Path, cwd: Path | None = None) -> subprocess.Popen:
     fh = open(log, "wb")
     try:
+        # PYTHONPATH: this tree's code also when the process runs in another directory (cwd)
+        path = os.pathsep.join(p for p in (str(REPO), os.environ.get("PYTHONPATH", "")) if p)
         return subprocess.Popen([sys.executable, *args], stdout=fh, stderr=subprocess.STDOUT, cwd=cwd or REPO,
-                                env=dict(os.environ, PYTHONUNBUFFERED="1"))
+                                env=dict(os.environ, PYTHONUNBUFFERED="1", PYTHONPATH=path))
     finally:
         fh.close()
 
 
-def wait_bound(port: int, proc: subprocess.Popen, log: Path, timeout_s: float = 30.0) -> None:
-    """Wait until some socket is bound on UDP ``port`` (read from /proc/net/udp, which cannot steal it)."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        with open("/proc/net/udp") as fh:
-            next(fh)
-            if any(int(line.split()[1].split(":")[1], 16) == port for line in fh):
-                return
-        if proc.poll() is not None:
-            raise AssertionError(f"exited with {proc.returncode} before binding: {log.read_text()}")
-        if time.monotonic() > deadline:
-            raise AssertionError(f"port {port} not bound within {timeout_s} s")
-        time.sleep(0.02)
+def spawn_ready(args: list[str], log: Path, cwd: Path | None = None) -> subprocess.Popen:
+    """``spawn`` with ``--ready-file`` (beside the log), returning once the process says it is ready:
+    its kernels loaded and its socket open.  No fixed wait: only a hang reaches readiness's overall
+    timeout (mavdob.link.readiness.READY_TIMEOUT_S), and then the process is killed."""
+    ready = log.with_name(log.name + ".ready")
+    ready.unlink(missing_ok=True)
+    proc = spawn([*args, "--ready-file", str(ready)], log, cwd=cwd)
+    try:
+        wait_ready(ready, proc, log=log)
+    except RuntimeError as exc:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5)
+        raise AssertionError(str(exc)) from None
+    return proc
 
 
 def stop(proc: subprocess.Popen, timeout_s: float = 15.0) -> int:
@@ -705,11 +711,10 @@ def test_controller_process_counts_drops_in_json_and_on_stderr_and_opens_no_file
     log, js = tmp_path / "ctl.log", tmp_path / "ctl.json"
     work = tmp_path / "cwd"
     work.mkdir()
-    proc = spawn(["-m", "mavdob", "controller", "--connect", f"udpin:127.0.0.1:{port}", "--scenario", "realistic",
-                  "--rate", "1000", "--json", str(js), "--status-every", "0.2", "--max-runtime", "60"], log, cwd=work)
+    proc = spawn_ready(["-m", "mavdob", "controller", "--connect", f"udpin:127.0.0.1:{port}", "--scenario", "realistic",
+                        "--rate", "1000", "--json", str(js), "--status-every", "0.2", "--max-runtime", "60"], log, cwd=work)
     h = None
     try:
-        wait_bound(port, proc, log)
         h = _RemoteController(port)
         h.step(0)
         files_before = _fds_settled(proc.pid)
@@ -762,9 +767,9 @@ def test_simulator_process_counts_drops_in_json(tmp_path):
     port = sock.getsockname()[1]
     work = tmp_path / "cwd"
     work.mkdir()
-    proc = spawn(["-m", "sim_bridge", "--connect", f"udpout:127.0.0.1:{port}", "--scenario", "px4x",
-                  "--duration", "0.02", "--json", str(js), "--reply-timeout", "10", "--resend-interval", "0",
-                  "--status-every", "0.2"], log, cwd=work)
+    proc = spawn_ready(["-m", "sim_bridge", "--connect", f"udpout:127.0.0.1:{port}", "--scenario", "px4x",
+                        "--duration", "0.02", "--json", str(js), "--reply-timeout", "10", "--resend-interval", "0",
+                        "--status-every", "0.2"], log, cwd=work)
     h = SimHarness.__new__(SimHarness)  # its helpers, on our socket
     h.sock, h.rx, h.received, h.logs, h.sim_addr, h.dt_us = sock, parser(), [], [], None, 4000
     scen = load_scenario("px4x")

@@ -1,8 +1,9 @@
 """The simulator and the controller as two real processes over loopback MAVLink (UDP and TCP).
 
-Every run is short (3 s of sim time) and every wait has a timeout; processes are killed in
-``finally`` blocks.  Ports come from binding port 0; readiness of a listening process is read
-from /proc/net (a probe socket could steal the port or, on TCP, be accepted as the peer).
+Every run is short (3 s of sim time) and every wait has a timeout that only a hang reaches;
+processes are killed in ``finally`` blocks.  Ports come from binding port 0; a process is started
+after the one it talks to has said it is ready (``--ready-file``: kernels loaded, socket open),
+never after a fixed time.
 """
 
 from __future__ import annotations
@@ -13,13 +14,13 @@ import signal
 import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from mavdob.config import load_scenario
+from mavdob.link.readiness import wait_ready
 from mavdob.studies.experiment import run_inprocess
 
 REPO = Path(__file__).resolve().parents[1]
@@ -45,27 +46,12 @@ def _free_port(kind: int) -> int:
         return s.getsockname()[1]
 
 
-def _bound(port: int, kind: int) -> bool:
-    """Whether some socket is bound (UDP) or listening (TCP) on 127.0.0.1:port, from /proc/net."""
-    table = "/proc/net/udp" if kind == socket.SOCK_DGRAM else "/proc/net/tcp"
-    with open(table) as fh:
-        next(fh)
-        for line in fh:
-            fields = line.split()
-            local, state = fields[1], fields[3]
-            if int(local.split(":")[1], 16) == port and (kind == socket.SOCK_DGRAM or state == "0A"):
-                return True
-    return False
-
-
-def _wait_bound(port: int, kind: int, proc: subprocess.Popen, err: Path, timeout_s: float = 20.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not _bound(port, kind):
-        if proc.poll() is not None:
-            raise AssertionError(f"process exited with {proc.returncode} before binding: {err.read_text()}")
-        if time.monotonic() > deadline:
-            raise AssertionError(f"port {port} not bound within {timeout_s} s")
-        time.sleep(0.02)
+def _wait_ready(ready: Path, proc: subprocess.Popen, log: Path) -> None:
+    """Until the process has said it is ready (kernels loaded, socket open): mavdob.link.readiness."""
+    try:
+        wait_ready(ready, proc, log=log)
+    except RuntimeError as exc:
+        raise AssertionError(str(exc)) from None
 
 
 def _spawn(args: list[str], log: Path) -> subprocess.Popen:
@@ -89,44 +75,45 @@ def run_pair(
     ctl_args: list[str],
     listener: str = "controller",
     transport: str = "udp",
-    controller_delay_s: float = 0.0,
 ) -> dict:
     """Fly one run with both processes; returns the records, summaries and paths.
 
     listener: which side binds (udpin:/tcpin:) and is started first; the other speaks first.
-    listener="none-yet": the simulator (udpout) starts first and the controller (udpin) only after
-    ``controller_delay_s``, so the simulator has to re-send sample 0.
+    listener="none-yet": the simulator (udpout) starts first and the controller (udpin) only once the
+    simulator is ready (and so sending sample 0 into a closed port), so the simulator has to re-send
+    sample 0 until the controller is up.
     """
     out.mkdir(parents=True, exist_ok=True)
     kind = socket.SOCK_DGRAM if transport == "udp" else socket.SOCK_STREAM
     port = _free_port(kind)
     listen, speak = (f"udpin:127.0.0.1:{port}", f"udpout:127.0.0.1:{port}") if transport == "udp" else (
         f"tcpin:127.0.0.1:{port}", f"tcp:127.0.0.1:{port}")
-    files = {k: out / f"{k}" for k in ("sim.npz", "sim.json", "sim.tlog", "ctl.npz", "ctl.json", "ctl.tlog", "sim.log", "ctl.log")}
+    files = {k: out / f"{k}" for k in ("sim.npz", "sim.json", "sim.tlog", "ctl.npz", "ctl.json", "ctl.tlog", "sim.log", "ctl.log",
+                                       "sim.ready", "ctl.ready")}
     sim_cmd = [sys.executable, "-m", "sim_bridge", "--scenario", scenario, "--duration", str(DURATION_S),
                "--record", str(files["sim.npz"]), "--json", str(files["sim.json"]), "--tlog", str(files["sim.tlog"]),
-               "--start-timeout", "30", *sim_args]
+               "--start-timeout", "30", "--ready-file", str(files["sim.ready"]), *sim_args]
     ctl_cmd = [sys.executable, "-m", "mavdob", "controller", "--scenario", scenario,
                "--record", str(files["ctl.npz"]), "--json", str(files["ctl.json"]), "--tlog", str(files["ctl.tlog"]),
-               "--max-runtime", str(SIM_TIMEOUT_S + 30), *ctl_args]
+               "--max-runtime", str(SIM_TIMEOUT_S + 30), "--ready-file", str(files["ctl.ready"]), *ctl_args]
     procs: list[subprocess.Popen] = []
     try:
         if listener == "controller":
             ctl = _spawn(ctl_cmd + ["--connect", listen], files["ctl.log"])
             procs.append(ctl)
-            _wait_bound(port, kind, ctl, files["ctl.log"])
+            _wait_ready(files["ctl.ready"], ctl, files["ctl.log"])
             sim = _spawn(sim_cmd + ["--connect", speak], files["sim.log"])
             procs.append(sim)
         elif listener == "sim":
             sim = _spawn(sim_cmd + ["--connect", listen], files["sim.log"])
             procs.append(sim)
-            _wait_bound(port, kind, sim, files["sim.log"])
+            _wait_ready(files["sim.ready"], sim, files["sim.log"])
             ctl = _spawn(ctl_cmd + ["--connect", speak], files["ctl.log"])
             procs.append(ctl)
         else:
             sim = _spawn(sim_cmd + ["--connect", speak], files["sim.log"])
             procs.append(sim)
-            time.sleep(controller_delay_s)
+            _wait_ready(files["sim.ready"], sim, files["sim.log"])
             ctl = _spawn(ctl_cmd + ["--connect", listen], files["ctl.log"])
             procs.append(ctl)
         sim_rc = sim.wait(timeout=SIM_TIMEOUT_S)
@@ -158,7 +145,7 @@ def realistic_runs(tmp_path_factory):
     # A never re-sends (so the tlogs hold each sample once, even on a loaded machine); B re-sends
     # sample 0 until its late controller answers, and any sample unanswered for 0.2 s.
     a = run_pair(base / "a", "realistic", ["--reply-timeout", "10", "--resend-interval", "0"], ctl_args, listener="controller")
-    b = run_pair(base / "b", "realistic", ["--reply-timeout", "0.25"], ctl_args, listener="none-yet", controller_delay_s=0.5)
+    b = run_pair(base / "b", "realistic", ["--reply-timeout", "0.25"], ctl_args, listener="none-yet")
     return a, b
 
 

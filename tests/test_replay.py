@@ -434,11 +434,14 @@ def test_capture_of_the_two_real_processes_replays_identically(tmp_path, capsys)
     ctl_tlog = tmp_path / "ctl.tlog"
     ctl = subprocess.Popen(
         [sys.executable, "-m", "mavdob", "controller", "--connect", f"udpin:127.0.0.1:{port}", "--scenario", "paper",
-         "--observer", "proposed", "--rate", "1000", "--tlog", str(ctl_tlog), "--link-timeout", "1", "--max-runtime", "60"],
+         "--observer", "proposed", "--rate", "1000", "--tlog", str(ctl_tlog), "--link-timeout", "1", "--max-runtime", "60",
+         "--ready-file", str(tmp_path / "ctl.ready")],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )
     try:
-        time.sleep(0.3)
+        from mavdob.link.readiness import wait_ready
+
+        wait_ready(tmp_path / "ctl.ready", ctl)  # kernels loaded and socket open: the simulator may speak
         sim = subprocess.run(
             [sys.executable, "-m", "sim_bridge", "--connect", f"udpout:127.0.0.1:{port}", "--scenario", "paper",
              "--duration", "0.2", "--clock", "lockstep"],

@@ -13,8 +13,8 @@ import pytest
 
 from mavdob.link import guard as G
 from mavdob.link import signing
-from test_guard import (ControllerHarness, Relay, SimHarness, free_udp_port, pack, packer, spawn, stop,
-                        wait_bound)
+from test_guard import (ControllerHarness, Relay, SimHarness, free_udp_port, pack, packer, spawn, spawn_ready,
+                        stop)
 
 KEY = bytes(range(32))
 OTHER_KEY = bytes(range(1, 33))
@@ -200,12 +200,11 @@ def test_signed_flight_between_the_two_processes_survives_a_replay_attack(tmp_pa
 
     relay = Relay(ctl_port, hook)
     files = {k: tmp_path / k for k in ("ctl.json", "sim.json", "ctl.log", "sim.log", "sim.npz")}
-    ctl = spawn(["-m", "mavdob", "controller", "--connect", f"udpin:127.0.0.1:{ctl_port}", "--scenario", "realistic",
-                 "--rate", "1000", "--signing-key", str(key_file), "--json", str(files["ctl.json"]), "--max-runtime", "90"],
-                files["ctl.log"])
-    sim = None
+    ctl = sim = None
     try:
-        wait_bound(ctl_port, ctl, files["ctl.log"])
+        ctl = spawn_ready(["-m", "mavdob", "controller", "--connect", f"udpin:127.0.0.1:{ctl_port}", "--scenario",
+                           "realistic", "--rate", "1000", "--signing-key", str(key_file), "--json", str(files["ctl.json"]),
+                           "--max-runtime", "90"], files["ctl.log"])
         sim = spawn(["-m", "sim_bridge", "--connect", f"udpout:127.0.0.1:{relay.port}", "--scenario", "realistic",
                      "--duration", "1.0", "--signing-key", str(key_file), "--json", str(files["sim.json"]),
                      "--record", str(files["sim.npz"]), "--reply-timeout", "10"], files["sim.log"])

@@ -38,6 +38,10 @@ stale state: with a state (attitude/position) older than --state-timeout the las
 for --hold-time, then the failsafe flies level and descends at 0.5 m/s on the IMU alone.  When
 fresh state returns it brakes to a stop; after 0.05 s fresh and below 0.1 m/s a rebuilt core flies
 again from where the vehicle is, its set point returning to the scenario's at 0.05 m/s.
+taking over: when the first state is more than 0.1 m from the set point or faster than 0.1 m/s (a
+controller restarted mid-flight), it brakes and recaptures as after a failsafe instead.
+ready: once every kernel is loaded and the link is open it prints 'mavdob controller: ready, ...' on
+stderr and creates --ready-file; start the simulator after that, not after a fixed time.
 simulator restart: a sensor time that goes back to its first second after 0.5 s of silence starts
 a new session: fresh core, state and answers.
 """
@@ -93,10 +97,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "of sample time is stale: keep it above the state's period (default: 0.05)")
     p.add_argument("--hold-time", type=non_negative_arg, default=0.2, metavar="S",
                    help="with a stale state, hold the last command this long, then fly the failsafe (default: 0.2)")
+    p.add_argument("--ready-file", type=Path, metavar="PATH",
+                   help="once every kernel is loaded and the link is open, create this file (atomically; JSON: pid, "
+                        "connect, kernels_s), after the 'ready' line on stderr: what a starter should wait for")
 
 
 def run(args) -> int:
+    from mavdob.control.kernels import load_controller_kernels
     from mavdob.link.connection import open_process_link, serve
+    from mavdob.link.readiness import announce_ready
     from mavdob.link.guard import CONTROLLER
     from mavdob.link.codec import DEFAULT_HOME
     from mavdob.link.node import CONTROLLER_COMPONENT_ID, CONTROLLER_SYSTEM_ID, ControllerNode, FailsafeParams
@@ -113,6 +122,8 @@ def run(args) -> int:
     if args.rate is not None and not 10.0 <= args.rate <= 20000.0:
         print(f"mavdob controller: --rate must be in [10, 20000] Hz, got {args.rate:g}", file=sys.stderr)
         return 2
+    # Every kernel first (a fresh install compiles them here), then the socket, then "ready".
+    kernels_s = load_controller_kernels(scenario, args.observer)
     opened = open_process_link(args, CONTROLLER_SYSTEM_ID, CONTROLLER_COMPONENT_ID, CONTROLLER, CONTROLLER_LINK_ID, log,
                                "mavdob controller")
     if opened is None:
@@ -132,8 +143,13 @@ def run(args) -> int:
         status_every_s=args.status_every,
     )
 
-    reason, _ = serve(conn, node, lambda: node.run(max_runtime_s=args.max_runtime, link_timeout_s=args.link_timeout),
-                      args.tlog, args.json, args.record)
+    def fly() -> str:
+        # inside serve: the signal handlers are in place before anyone is told to start
+        announce_ready("mavdob controller", args.connect, kernels_s, args.ready_file,
+                       lambda text: print(text, file=sys.stderr, flush=True))
+        return node.run(max_runtime_s=args.max_runtime, link_timeout_s=args.link_timeout)
+
+    reason, _ = serve(conn, node, fly, args.tlog, args.json, args.record)
     c = node.counters
     print(
         f"mavdob controller: stopped ({reason}): {c.samples} samples, {c.replies} answers, {c.core_updates} core "

@@ -42,6 +42,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, help="stop after this many seconds (default: until SIGINT/SIGTERM)")
     p.add_argument("--status-every", type=float, default=5.0, help="seconds between status lines on stderr (0: none)")
     p.add_argument("--json", type=Path, help="write the final counters here")
+    p.add_argument("--ready-file", type=Path, metavar="PATH",
+                   help="once the listen socket is open, create this file (atomically): what a starter waits for")
 
 
 def run(args) -> int:
@@ -56,6 +58,11 @@ def run(args) -> int:
     proxy = FaultProxy(args.listen, args.target, forward, back, seed=args.seed)
     signal.signal(signal.SIGTERM, lambda *_: proxy.stop())
     signal.signal(signal.SIGINT, lambda *_: proxy.stop())
+    from mavdob.link.readiness import announce_ready
+
+    host, port = args.listen
+    announce_ready("mavdob proxy", f"udpin:{host}:{port}", None, args.ready_file,
+                   lambda text: print(text, file=sys.stderr, flush=True))
     try:
         stats = proxy.run(args.duration, args.status_every or None, lambda line: print(line, file=sys.stderr, flush=True))
     finally:

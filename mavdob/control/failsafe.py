@@ -59,11 +59,14 @@ class FailsafeParams:
     # core at the scenario's set point only when the vehicle is this close to it and this slow, else
     # the brake-and-recapture path.  Why: with Table I's gains and the proposed observer (realistic,
     # in process) fresh cores diverged when started 0.5 m off in x and y, 1 m low and 0.3 m to the
-    # side, or 0.2 m to the side while descending at 0.2 m/s.  0.1 m is 5x inside the smallest of those
-    # offsets and 10x the realistic position noise (0.01 m); 0.15 m/s is inside 0.2 m/s and about 7x the
-    # norm of the realistic velocity noise (0.02 m/s per axis), so a start at rest is never braked.
+    # side, 0.2 m to the side while descending at 0.2 m/s, and 0.1 m off in x moving at 0.15 m/s
+    # (while 0.1 m off at 0.1 m/s, or 0.1 m low at 0.2 m/s, converged: a Simulator started in that
+    # state and a fresh ControllerCore, 5 s in process).  So 0.1 m (10x the realistic position
+    # noise) and 0.1 m/s, the speed the recovery hands over at.  The periodic disturbance moves a
+    # hovering realistic vehicle at up to 0.13 m/s, so a restart mid-hover may brake first: the
+    # safe side.
     takeover_offset_m: float = 0.1
-    takeover_speed_m_s: float = 0.15
+    takeover_speed_m_s: float = 0.1
 
     def __post_init__(self):
         for name in ("state_timeout_s", "recover_s", "attitude_bandwidth_rad_s"):

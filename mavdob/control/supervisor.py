@@ -30,7 +30,7 @@ serves lockstep and real time).
     core just resumes, with its state and set point from before the gap;
   * taking over: the first fresh state of a session (a controller started, or restarted mid-flight,
     while the vehicle flies) is flown by a fresh core at the scenario's set point only when it is
-    within takeover_offset_m (0.1 m) of it and slower than takeover_speed_m_s (0.15 m/s).  Otherwise
+    within takeover_offset_m (0.1 m) of it and no faster than takeover_speed_m_s (0.1 m/s).  Otherwise
     the session starts in the failsafe's brake-and-recapture path above, for the reason just given.
 """
 

@@ -1,7 +1,8 @@
 """Two-process flights: ``mavdob controller`` and ``mavdob-sim`` as OS processes on loopback UDP.
 
-For each observer ``fly_one`` starts the controller (listening, ``udpin``) and the simulator
-(speaking first, ``udpout``) on a free port and flies the scenario in lockstep.
+For each observer ``fly_one`` starts the controller (listening, ``udpin``), waits until it says it
+is ready (``--ready-file``: kernels loaded, socket open), then starts the simulator (speaking first,
+``udpout``) on that port and flies the scenario in lockstep.
 ``run_from_records`` merges the two processes' records on the sensor sample time ``time_usec``:
 the simulator's true state and the controller's desired angles give the errors of eq. (22) and
 (34), exactly as the in-process run computes them.
@@ -12,10 +13,11 @@ from __future__ import annotations
 import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
+
+from mavdob.link.readiness import wait_ready
 
 # How long a process may take beyond the simulated duration before we call it hung (s):
 # lockstep at 1 kHz runs several times faster than real time, so 5x the duration is generous.
@@ -33,18 +35,20 @@ def fly_one(scenario_arg: str, scenario, observer: str, out: Path, duration_s: f
     """Run both processes for one observer; returns the paths of their outputs."""
     port = free_udp_port()
     stem = out / observer
-    paths = {k: Path(f"{stem}-{k}") for k in ("sim.tlog", "ctl.tlog", "sim.npz", "ctl.npz", "sim.json", "ctl.json")}
+    paths = {k: Path(f"{stem}-{k}") for k in ("sim.tlog", "ctl.tlog", "sim.npz", "ctl.npz", "sim.json", "ctl.json", "ctl.ready")}
+    paths["ctl.ready"].unlink(missing_ok=True)  # an earlier run's must not pass for this one's
     common = ["--scenario", scenario_arg]
     ctl_cmd = [sys.executable, "-m", "mavdob", "controller", "--connect", f"udpin:127.0.0.1:{port}", *common,
                "--observer", observer, "--rate", str(scenario.control_rate_hz),
-               "--tlog", str(paths["ctl.tlog"]), "--record", str(paths["ctl.npz"]), "--json", str(paths["ctl.json"])]
+               "--tlog", str(paths["ctl.tlog"]), "--record", str(paths["ctl.npz"]), "--json", str(paths["ctl.json"]),
+               "--ready-file", str(paths["ctl.ready"])]
     sim_cmd = [sys.executable, "-m", "sim_bridge", "--connect", f"udpout:127.0.0.1:{port}", *common,
                "--seed", str(scenario.seed), "--duration", str(duration_s), "--clock", "lockstep",
                "--tlog", str(paths["sim.tlog"]), "--record", str(paths["sim.npz"]), "--json", str(paths["sim.json"])]
     timeout = HANG_FACTOR * duration_s + HANG_MARGIN_S
     ctl = subprocess.Popen(ctl_cmd)
     try:
-        time.sleep(0.3)  # let the controller bind before the simulator speaks
+        wait_ready(paths["ctl.ready"], ctl)  # kernels loaded and socket open: now the simulator may speak
         sim = subprocess.run(sim_cmd, timeout=timeout)
         # Exit code 1 is a flight that diverged: a result for the table, not a failure.
         if sim.returncode not in (0, 1):

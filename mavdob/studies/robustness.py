@@ -30,6 +30,7 @@ import sys
 import time
 from pathlib import Path
 
+from mavdob.link.readiness import wait_ready
 from mavdob.studies.experiment import ERROR_CHANNELS
 
 from mavdob.studies.robustness_cases import (  # noqa: F401  (the cases are part of this module's interface)
@@ -38,7 +39,6 @@ from mavdob.studies.robustness_cases import (  # noqa: F401  (the cases are part
 
 # -- running one case ----------------------------------------------------------------------------
 
-START_WAIT_S = 15.0  # for the controller and the proxy to bind their sockets
 STOP_TIMEOUT_S = 10.0  # SIGTERM -> SIGKILL
 SIM_HANG_FACTOR = 3.0  # real time: the simulator may run this much slower than the wall clock...
 SIM_HANG_MARGIN_S = 60.0  # ...plus this, before we call it hung
@@ -48,29 +48,6 @@ def free_udp_port() -> int:
     from mavdob.studies.fly import free_udp_port as _free
 
     return _free()
-
-
-def udp_bound(port: int) -> bool | None:
-    """Whether a socket is bound on UDP ``port`` (from /proc/net/udp; None where that is absent).
-    Reading the table, rather than probing with a socket, cannot steal the port."""
-    try:
-        with open("/proc/net/udp") as fh:
-            next(fh)
-            return any(int(line.split()[1].split(":")[1], 16) == port for line in fh)
-    except OSError:
-        return None
-
-
-def _wait_bound(port: int, proc: subprocess.Popen, timeout_s: float) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline and proc.poll() is None:
-        bound = udp_bound(port)
-        if bound is None:  # no /proc: a fixed wait (the simulator re-sends sample 0 anyway)
-            time.sleep(1.0)
-            return
-        if bound:
-            return
-        time.sleep(0.05)
 
 
 def _stop(proc: subprocess.Popen, timeout_s: float = STOP_TIMEOUT_S) -> tuple[int, bool]:
@@ -114,16 +91,17 @@ def run_case(case: Case, *, scenario_arg: str, observer: str, rate_hz: float, du
     stem = out / case.name
     p = {k: Path(f"{stem}-{k}") for k in (
         "sim.npz", "ctl.npz", "sim.json", "ctl.json", "proxy.json", "sim.tlog", "ctl.tlog",
-        "sim.err", "ctl.err", "proxy.err")}
-    for key in ("sim.npz", "ctl.npz", "sim.json", "ctl.json", "proxy.json"):
+        "sim.err", "ctl.err", "proxy.err", "ctl.ready", "proxy.ready")}
+    for key in ("sim.npz", "ctl.npz", "sim.json", "ctl.json", "proxy.json", "ctl.ready", "proxy.ready"):
         p[key].unlink(missing_ok=True)  # a stale file from an earlier run must not pass for this one's
     py = sys.executable
     common = ["--scenario", scenario_arg, "--rate", f"{rate_hz:g}"]
     ctl_cmd = [py, "-m", "mavdob", "controller", "--connect", f"udpin:127.0.0.1:{ctl_port}", *common,
-               "--observer", observer, "--record", str(p["ctl.npz"]), "--json", str(p["ctl.json"])]
+               "--observer", observer, "--record", str(p["ctl.npz"]), "--json", str(p["ctl.json"]),
+               "--ready-file", str(p["ctl.ready"])]
     proxy_cmd = [py, "-m", "mavdob", "proxy", "--listen", f"127.0.0.1:{proxy_port}",
                  "--target", f"127.0.0.1:{ctl_port}", "--seed", str(seed), "--status-every", "0",
-                 "--json", str(p["proxy.json"])]
+                 "--json", str(p["proxy.json"]), "--ready-file", str(p["proxy.ready"])]
     if case.faults:
         proxy_cmd += ["--faults", case.faults]
     sim_cmd = [py, "-m", "sim_bridge", "--connect", f"udpout:127.0.0.1:{proxy_port}", *common,
@@ -141,17 +119,22 @@ def run_case(case: Case, *, scenario_arg: str, observer: str, rate_hz: float, du
     try:
         procs["controller"] = subprocess.Popen(ctl_cmd, stderr=errs["ctl"], stdout=subprocess.DEVNULL, env=env)
         procs["proxy"] = subprocess.Popen(proxy_cmd, stderr=errs["proxy"], stdout=subprocess.DEVNULL, env=env)
-        _wait_bound(ctl_port, procs["controller"], START_WAIT_S)
-        _wait_bound(proxy_port, procs["proxy"], START_WAIT_S)
-        procs["sim"] = subprocess.Popen(sim_cmd, stderr=errs["sim"], stdout=subprocess.DEVNULL, env=env)
-        timeout = SIM_HANG_FACTOR * duration_s + SIM_HANG_MARGIN_S
+        # the simulator (real time) starts only once both have said they are ready: kernels loaded, sockets open
         try:
-            result["exit_codes"]["sim"] = procs["sim"].wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            result["crash_reasons"].append(f"mavdob-sim still running after {timeout:g} s")
-            code, _ = _stop(procs["sim"])
-            result["exit_codes"]["sim"] = code
-            result["killed"].append("sim")
+            for name, key in (("controller", "ctl.ready"), ("proxy", "proxy.ready")):
+                wait_ready(p[key], procs[name])
+        except RuntimeError as exc:
+            result["crash_reasons"].append(f"{name}: {exc}")
+        else:
+            procs["sim"] = subprocess.Popen(sim_cmd, stderr=errs["sim"], stdout=subprocess.DEVNULL, env=env)
+            timeout = SIM_HANG_FACTOR * duration_s + SIM_HANG_MARGIN_S
+            try:
+                result["exit_codes"]["sim"] = procs["sim"].wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                result["crash_reasons"].append(f"mavdob-sim still running after {timeout:g} s")
+                code, _ = _stop(procs["sim"])
+                result["exit_codes"]["sim"] = code
+                result["killed"].append("sim")
     finally:
         for name in ("proxy", "controller", "sim"):
             if name in procs:
