@@ -42,7 +42,8 @@ above is honoured.  Everything else is dropped and counted by reason: see the st
 --status-every s), the final line and "link" in --json.
 time_usec of sample k is 1 + k * round(1e6 / rate) µs (never 0: MAVLink's "no time stamp").
 ready: once every kernel is loaded and the link is open it prints 'mavdob-sim: ready, ...' on stderr
-and creates --ready-file (what a starter waits for).
+and creates --ready-file (what a starter waits for).  --after-ready PATH: open the link only once
+PATH exists (the controller's --ready-file), so the two can be started together.
 exit status: 0 done (or stopped by SIGINT/SIGTERM, outputs written), 1 diverged, 2 bad arguments,
 3 no controller, 4 the controller closed the TCP connection, 5 the controller was lost.
 """
@@ -108,6 +109,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ready-file", type=Path, metavar="PATH",
                    help="once every kernel is loaded and the link is open, create this file (atomically; JSON: pid, "
                         "connect, kernels_s), after the 'ready' line on stderr: what a starter should wait for")
+    p.add_argument("--after-ready", type=Path, metavar="PATH",
+                   help="load the kernels, then wait until PATH exists (the listening controller's --ready-file) "
+                        "before opening the link: both processes can be started at once and compile side by side")
     return p
 
 
@@ -170,6 +174,14 @@ def main(argv=None) -> int:
     )
     # Every kernel first (a fresh install compiles them here), then the socket, then "ready".
     kernels_s = load_simulator_kernels(scenario)
+    if args.after_ready is not None:
+        from mavdob.link.readiness import READY_TIMEOUT_S, wait_ready
+
+        try:
+            wait_ready(args.after_ready, None)
+        except RuntimeError:
+            log(f"{args.after_ready} did not appear within {READY_TIMEOUT_S:g} s: no controller")
+            return 3
     opened = open_process_link(args, SIM_SYSTEM_ID, SIM_COMPONENT_ID, SIMULATOR, SIMULATOR_LINK_ID, log, "mavdob-sim")
     if opened is None:
         return 2

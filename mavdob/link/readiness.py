@@ -48,16 +48,17 @@ def announce_ready(prog: str, connect: str, kernels_s: float | None, ready_file:
                                      "kernels_s": None if kernels_s is None else round(kernels_s, 4)})
 
 
-def wait_ready(ready_file: Path, proc: subprocess.Popen, timeout_s: float = READY_TIMEOUT_S,
+def wait_ready(ready_file: Path, proc: subprocess.Popen | None, timeout_s: float = READY_TIMEOUT_S,
                log: Path | None = None) -> dict:
     """Wait until ``proc`` has created ``ready_file`` (returns its JSON body).  Raises RuntimeError
-    when the process exits first (with its ``log``, if given) or after ``timeout_s`` (a hang)."""
+    when the process exits first (with its ``log``, if given) or after ``timeout_s`` (a hang).
+    proc None: a process started by someone else (only the timeout applies)."""
     deadline = time.monotonic() + timeout_s
     ready_file = Path(ready_file)
     while True:
         if ready_file.exists():
             return json.loads(ready_file.read_text())
-        if proc.poll() is not None:
+        if proc is not None and proc.poll() is not None:
             text = log.read_text(errors="replace") if log is not None and log.exists() else ""
             raise RuntimeError(f"process exited with {proc.returncode} before it was ready: {text[-2000:]}")
         if time.monotonic() > deadline:

@@ -1,8 +1,10 @@
 """Two-process flights: ``mavdob controller`` and ``mavdob-sim`` as OS processes on loopback UDP.
 
-For each observer ``fly_one`` starts the controller (listening, ``udpin``), waits until it says it
-is ready (``--ready-file``: kernels loaded, socket open), then starts the simulator (speaking first,
-``udpout``) on that port and flies the scenario in lockstep.
+For each observer ``fly_one`` starts the controller (listening, ``udpin``) and the simulator
+(speaking first, ``udpout``) on a free port together, so that on a fresh install they compile their
+kernels side by side; the simulator opens its link only once the controller has said it is ready
+(``--ready-file`` / ``--after-ready``: kernels loaded, socket open), and they fly the scenario in
+lockstep.
 ``run_from_records`` merges the two processes' records on the sensor sample time ``time_usec``:
 the simulator's true state and the controller's desired angles give the errors of eq. (22) and
 (34), exactly as the in-process run computes them.
@@ -44,22 +46,26 @@ def fly_one(scenario_arg: str, scenario, observer: str, out: Path, duration_s: f
                "--ready-file", str(paths["ctl.ready"])]
     sim_cmd = [sys.executable, "-m", "sim_bridge", "--connect", f"udpout:127.0.0.1:{port}", *common,
                "--seed", str(scenario.seed), "--duration", str(duration_s), "--clock", "lockstep",
-               "--tlog", str(paths["sim.tlog"]), "--record", str(paths["sim.npz"]), "--json", str(paths["sim.json"])]
+               "--tlog", str(paths["sim.tlog"]), "--record", str(paths["sim.npz"]), "--json", str(paths["sim.json"]),
+               "--after-ready", str(paths["ctl.ready"])]
     timeout = HANG_FACTOR * duration_s + HANG_MARGIN_S
     ctl = subprocess.Popen(ctl_cmd)
+    sim = subprocess.Popen(sim_cmd)
     try:
-        wait_ready(paths["ctl.ready"], ctl)  # kernels loaded and socket open: now the simulator may speak
-        sim = subprocess.run(sim_cmd, timeout=timeout)
+        wait_ready(paths["ctl.ready"], ctl)  # raises if the controller dies or hangs before it is ready
+        code = sim.wait(timeout=timeout)
         # Exit code 1 is a flight that diverged: a result for the table, not a failure.
-        if sim.returncode not in (0, 1):
-            raise RuntimeError(f"mavdob-sim exited with {sim.returncode} (observer {observer})")
+        if code not in (0, 1):
+            raise RuntimeError(f"mavdob-sim exited with {code} (observer {observer})")
     finally:
-        ctl.terminate()
-        try:
-            ctl.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            ctl.kill()
-            ctl.wait()
+        for proc in (sim, ctl):
+            if proc.poll() is None:
+                proc.terminate()
+                try:
+                    proc.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait()
     return paths
 
 
