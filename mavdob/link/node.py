@@ -60,8 +60,9 @@ from mavdob.control import supervisor as sv
 from mavdob.control.failsafe import FailsafeParams
 from mavdob.control.supervisor import MODE_FAILSAFE, MODE_HOLD, MODE_NAMES, MODE_NORMAL, MODE_STARTUP, Supervisor
 from mavdob.link.guard import CONTROLLER, DEFAULT_CONTROLLER_ALLOW, AllowList, InboundGuard, StatusTicker
-from mavdob.link.request import COMMAND_RETRIES, COMMAND_RETRY_S, IntervalRequest  # noqa: F401  (re-exported)
-from mavdob.link.state_source import HIL, STATE_SOURCES, StateSource
+from mavdob.link.node_record import NodeRecord
+from mavdob.link.request import IntervalRequest
+from mavdob.link.state_source import HIL, StateSource
 from mavdob.signals import StateEstimate
 
 CONTROLLER_SYSTEM_ID = 1
@@ -189,7 +190,7 @@ class ControllerNode:
         self.last_sample_wall = -math.inf
         self.last_rx_wall: float | None = None
         # Record: one row per distinct sample answered
-        self.rows: dict[str, list] = {k: [] for k in ("t_usec", "euler_d_nwu", "f_hat", "tau_hat", "omega_cmd", "core_updated", "saturated", "mode", "session")}
+        self.record = NodeRecord(scenario.controller.yaw_setpoint_rad)
 
     # -- set-up --------------------------------------------------------------------------------
     def _make_core(self, dt_us: int) -> None:
@@ -346,7 +347,7 @@ class ControllerNode:
         if len(self.answers) > ANSWER_MEMORY:
             del self.answers[next(iter(self.answers))]  # dicts keep insertion order: the oldest
         self._reply(t, self.last_omega)
-        self._record(t, telemetry, self.last_omega, updated, saturated, mode)
+        self.record.add(t, telemetry, self.last_omega, updated, saturated, mode, self.counters.session_resets)
 
     # -- failsafe --------------------------------------------------------------------------------
     def _on_transition(self, t: int, d: sv.Decision) -> None:
@@ -417,24 +418,6 @@ class ControllerNode:
     def _reply(self, t_usec: int, omega: np.ndarray) -> None:
         self.conn.mav.send(codec.encode_actuator_controls(t_usec, omega, self.vehicle, armed=True, lockstep=True))
         self.counters.replies += 1
-
-    def _record(self, t_usec: int, telemetry, omega: np.ndarray, updated: bool, saturated: bool, mode: int) -> None:
-        r = self.rows
-        r["t_usec"].append(t_usec)
-        r["mode"].append(mode)
-        r["session"].append(self.counters.session_resets)
-        if telemetry is None:
-            # The hover answer: level attitude wanted, no estimate yet.
-            r["euler_d_nwu"].append(np.array([0.0, 0.0, self.scenario.controller.yaw_setpoint_rad]))
-            r["f_hat"].append(np.zeros(3))
-            r["tau_hat"].append(np.zeros(3))
-        else:
-            r["euler_d_nwu"].append(np.array(telemetry.euler_d_rad, dtype=float))
-            r["f_hat"].append(np.array(telemetry.f_hat_m_s2, dtype=float))
-            r["tau_hat"].append(np.array(telemetry.tau_hat_rad_s2, dtype=float))
-        r["omega_cmd"].append(omega.copy())
-        r["core_updated"].append(updated)
-        r["saturated"].append(saturated)
 
     # -- the loop ------------------------------------------------------------------------------
     def run(self, max_runtime_s: float | None = None, link_timeout_s: float = 5.0) -> str:
@@ -508,21 +491,5 @@ class ControllerNode:
         }
 
     def record_arrays(self) -> dict[str, np.ndarray]:
-        """Per distinct sample answered: t_usec (int64), euler_d_nwu (N,3) rad, f_hat (N,3) m/s^2,
-        tau_hat (N,3) rad/s^2, omega_cmd (N,4) rad/s, core_updated, saturated (bool), mode (int8:
-        MODE_NORMAL 0, MODE_HOLD 1, MODE_FAILSAFE 2, MODE_STARTUP 3), session (int16: 0, then +1
-        per simulator restart)."""
-        r = self.rows
-        n = len(r["t_usec"])
-        return {
-            "t_usec": np.array(r["t_usec"], dtype=np.int64),
-            "euler_d_nwu": np.array(r["euler_d_nwu"], dtype=float).reshape(n, 3),
-            "f_hat": np.array(r["f_hat"], dtype=float).reshape(n, 3),
-            "tau_hat": np.array(r["tau_hat"], dtype=float).reshape(n, 3),
-            "omega_cmd": np.array(r["omega_cmd"], dtype=float).reshape(n, 4),
-            "core_updated": np.array(r["core_updated"], dtype=bool),
-            "saturated": np.array(r["saturated"], dtype=bool),
-            "mode": np.array(r["mode"], dtype=np.int8),
-            "session": np.array(r["session"], dtype=np.int16),
-            "dt_us": np.array(-1 if self.dt_us is None else self.dt_us, dtype=np.int64),
-        }
+        """The record (``node_record.NodeRecord.arrays``): one row per distinct sample answered."""
+        return self.record.arrays(self.dt_us)

@@ -1,0 +1,59 @@
+"""The controller node's record: one row per distinct sample answered (``mavdob controller --record``).
+
+Kept apart from the node, which only moves messages: the rows are what ``mavdob fly`` joins with
+the simulator's truth on ``t_usec`` and what the replay compares.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+KEYS = ("t_usec", "euler_d_nwu", "f_hat", "tau_hat", "omega_cmd", "core_updated", "saturated", "mode", "session")
+
+
+class NodeRecord:
+    """Rows of the answered samples; ``yaw_setpoint_rad`` is what a hover answer "wants" (level)."""
+
+    def __init__(self, yaw_setpoint_rad: float):
+        self.yaw_setpoint_rad = yaw_setpoint_rad
+        self.rows: dict[str, list] = {k: [] for k in KEYS}
+
+    def add(self, t_usec: int, telemetry, omega: np.ndarray, updated: bool, saturated: bool, mode: int,
+            session: int) -> None:
+        """One answered sample; telemetry: the core's (``CoreTelemetry``), or None when it did not run."""
+        r = self.rows
+        r["t_usec"].append(t_usec)
+        r["mode"].append(mode)
+        r["session"].append(session)
+        if telemetry is None:
+            # The hover answer: level attitude wanted, no estimate yet.
+            r["euler_d_nwu"].append(np.array([0.0, 0.0, self.yaw_setpoint_rad]))
+            r["f_hat"].append(np.zeros(3))
+            r["tau_hat"].append(np.zeros(3))
+        else:
+            r["euler_d_nwu"].append(np.array(telemetry.euler_d_rad, dtype=float))
+            r["f_hat"].append(np.array(telemetry.f_hat_m_s2, dtype=float))
+            r["tau_hat"].append(np.array(telemetry.tau_hat_rad_s2, dtype=float))
+        r["omega_cmd"].append(omega.copy())
+        r["core_updated"].append(updated)
+        r["saturated"].append(saturated)
+
+    def arrays(self, dt_us: int | None) -> dict[str, np.ndarray]:
+        """Per distinct sample answered: t_usec (int64), euler_d_nwu (N,3) rad, f_hat (N,3) m/s^2,
+        tau_hat (N,3) rad/s^2, omega_cmd (N,4) rad/s, core_updated, saturated (bool), mode (int8:
+        MODE_NORMAL 0, MODE_HOLD 1, MODE_FAILSAFE 2, MODE_STARTUP 3), session (int16: 0, then +1
+        per simulator restart), dt_us (the filters' period, -1 if none yet)."""
+        r = self.rows
+        n = len(r["t_usec"])
+        return {
+            "t_usec": np.array(r["t_usec"], dtype=np.int64),
+            "euler_d_nwu": np.array(r["euler_d_nwu"], dtype=float).reshape(n, 3),
+            "f_hat": np.array(r["f_hat"], dtype=float).reshape(n, 3),
+            "tau_hat": np.array(r["tau_hat"], dtype=float).reshape(n, 3),
+            "omega_cmd": np.array(r["omega_cmd"], dtype=float).reshape(n, 4),
+            "core_updated": np.array(r["core_updated"], dtype=bool),
+            "saturated": np.array(r["saturated"], dtype=bool),
+            "mode": np.array(r["mode"], dtype=np.int8),
+            "session": np.array(r["session"], dtype=np.int16),
+            "dt_us": np.array(-1 if dt_us is None else dt_us, dtype=np.int64),
+        }
