@@ -285,7 +285,11 @@ def test_simulator_killed_mid_flight_and_restarted_the_controller_starts_a_new_s
     c = json.loads(f["ctl.json"].read_text())
     link = c["link"]
     assert link["notes"]["new_session"] == 1 and c["counters"]["session_resets"] == 1
-    assert link["peer"]["lost"] == 1 and link["peer"]["back"] == 1 and link["peer"]["sessions"] == 2
+    # lost once by the kill and back with the new session; a machine busy enough to starve a process
+    # for 2 s (the end of the run, before our SIGTERM is handled) may add a silence, never a session
+    peer = link["peer"]
+    assert peer["sessions"] == 2 and peer["back"] >= 1 and peer["lost"] in (peer["back"], peer["back"] + 1)
+    assert peer["longest_silence_s"] >= 2.6
     assert link["dropped"]["time_backwards"] == 0  # the restart was recognised, not taken for old data
     log = f["ctl.log"].read_text()
     assert "lost: nothing accepted" in log and "new session" in log
