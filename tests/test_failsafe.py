@@ -422,3 +422,64 @@ def test_only_an_ack_for_our_own_outstanding_request_stops_its_retries():
     s = h.node.summary()
     assert s["hil_state_request_acked"] and s["counters"]["command_acks"] == {
         str(d.MAV_CMD_SET_MESSAGE_INTERVAL): d.MAV_RESULT_ACCEPTED, str(d.MAV_CMD_REQUEST_MESSAGE): d.MAV_RESULT_ACCEPTED}
+
+
+# --------------------------------------------------------------------------------------------
+# Readiness: every kernel a process calls is loaded before it says it is ready
+
+
+_KERNELS_USED = r'''
+import json, sys
+import numpy as np
+from numba.core.registry import CPUDispatcher
+
+def loaded():
+    return {f"{v.py_func.__module__}.{v.py_func.__name__}" for name, mod in list(sys.modules.items())
+            if name.startswith(("mavdob", "sim_bridge")) for v in vars(mod).values()
+            if isinstance(v, CPUDispatcher) and v.signatures}
+
+from mavdob.config import load_scenario
+scen = load_scenario("realistic")
+if sys.argv[1] == "controller":
+    from mavdob.control.kernels import load_controller_kernels
+    load_controller_kernels(scen, "proposed")
+else:
+    from sim_bridge.cli import load_simulator_kernels
+    load_simulator_kernels(scen)
+before = loaded()
+from mavdob.captures.replay import CapturedLink
+from mavdob.link.node import ControllerNode
+from sim_bridge.bridge import SimBridge
+sim = SimBridge(CapturedLink(1, 200), scen, seed=1)
+node = ControllerNode(CapturedLink(), scen, "proposed", rate_hz=None, log=lambda text: None)
+for k in range(700):  # normal, then a state one sample old (brought forward), then hold and failsafe
+    for m in sim.sample_messages(k, sim.sim.measure()):
+        if not (k > 100 and m.get_type() in ("ATTITUDE", "LOCAL_POSITION_NED")):
+            node.handle(m)
+    sim.sim.step(node.last_omega)
+print(json.dumps({"before": sorted(before), "new": sorted(loaded() - before),
+                  "failsafe_samples": node.counters.failsafe_samples, "propagated": node.counters.propagated_state}))
+'''
+
+
+def test_each_process_loads_every_kernel_it_calls_before_it_is_ready():
+    """In a fresh interpreter: after the process's own loader (what `mavdob controller` and
+    `mavdob-sim` run before 'ready'), a flight through normal, propagated state, hold and failsafe
+    loads no further kernel of that process.  (Without the loader the first failsafe sample took
+    9-19 ms and the first propagated state 3.5 ms in process; with it 0.1 ms.)"""
+    import subprocess
+    import sys
+
+    from test_guard import REPO
+
+    got = {}
+    for which in ("controller", "simulator"):
+        out = subprocess.run([sys.executable, "-c", _KERNELS_USED, which], cwd=REPO, capture_output=True, text=True,
+                             check=True)
+        got[which] = json.loads(out.stdout)
+    ctl, sim = got["controller"], got["simulator"]
+    assert ctl["failsafe_samples"] > 0 and ctl["propagated"] > 0  # the flight went through both
+    assert {"mavdob.control.core.core_step", "mavdob.control.mixer.mix", "mavdob.control.laws.euler_rates"} <= set(ctl["before"])
+    assert not [k for k in ctl["new"] if not k.startswith("sim_bridge.")], ctl["new"]  # the simulator's are not its own
+    assert {"sim_bridge.simulator.sample", "sim_bridge.simulator.advance"} <= set(sim["before"])
+    assert not [k for k in sim["new"] if k.startswith(("sim_bridge.", "mavdob.frames"))], sim["new"]
