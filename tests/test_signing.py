@@ -14,8 +14,8 @@ import pytest
 
 from mavdob.link import guard as G
 from mavdob.link import signing
-from test_guard import (ControllerHarness, Relay, SimHarness, free_udp_port, pack, packer, parse_all, parser, spawn, stop,
-                        wait_bound, wait_until)
+from test_guard import (ControllerHarness, Relay, SimHarness, free_udp_port, pack, packer, parse_all, parser, spawn,
+                        spawn_ready, stop, wait_until)
 
 KEY = bytes(range(32))
 OTHER_KEY = bytes(range(1, 33))
@@ -201,12 +201,11 @@ def test_signed_flight_between_the_two_processes_survives_a_replay_attack(tmp_pa
 
     relay = Relay(ctl_port, hook)
     files = {k: tmp_path / k for k in ("ctl.json", "sim.json", "ctl.log", "sim.log", "sim.npz")}
-    ctl = spawn(["-m", "mavdob", "controller", "--connect", f"udpin:127.0.0.1:{ctl_port}", "--scenario", "realistic",
-                 "--rate", "1000", "--signing-key", str(key_file), "--json", str(files["ctl.json"]), "--max-runtime", "90"],
-                files["ctl.log"])
-    sim = None
+    ctl = sim = None
     try:
-        wait_bound(ctl_port, ctl, files["ctl.log"])
+        ctl = spawn_ready(["-m", "mavdob", "controller", "--connect", f"udpin:127.0.0.1:{ctl_port}", "--scenario",
+                           "realistic", "--rate", "1000", "--signing-key", str(key_file), "--json", str(files["ctl.json"]),
+                           "--max-runtime", "90"], files["ctl.log"])
         sim = spawn(["-m", "sim_bridge", "--connect", f"udpout:127.0.0.1:{relay.port}", "--scenario", "realistic",
                      "--duration", "1.0", "--signing-key", str(key_file), "--json", str(files["sim.json"]),
                      "--record", str(files["sim.npz"]), "--reply-timeout", "10"], files["sim.log"])
@@ -326,10 +325,9 @@ def test_a_replay_of_300_captured_datagrams_into_a_restarted_controller_is_refus
     files = {k: tmp_path / k for k in ("ctl1.json", "ctl2.json", "sim.log", "ctl1.log", "ctl2.log")}
     controller = ["-m", "mavdob", "controller", "--connect", f"udpin:127.0.0.1:{port}", "--scenario", "realistic",
                   "--rate", "1000", "--signing-key", str(key_file), "--max-runtime", "90"]
-    ctl1 = spawn([*controller, "--json", str(files["ctl1.json"])], files["ctl1.log"])
+    ctl1 = spawn_ready([*controller, "--json", str(files["ctl1.json"])], files["ctl1.log"])
     sim = ctl2 = None
     try:
-        wait_bound(port, ctl1, files["ctl1.log"])
         sim = spawn(["-m", "sim_bridge", "--connect", f"udpout:127.0.0.1:{relay.port}", "--scenario", "realistic",
                      "--duration", "0.3", "--signing-key", str(key_file), "--reply-timeout", "10"], files["sim.log"])
         assert sim.wait(timeout=120) == 0, files["sim.log"].read_text()
@@ -339,8 +337,7 @@ def test_a_replay_of_300_captured_datagrams_into_a_restarted_controller_is_refus
         first = json.loads(files["ctl1.json"].read_text())["link"]
         assert first["dropped_total"] == 0 and first["accepted"] >= 300  # they were genuine the first time
 
-        ctl2 = spawn([*controller, "--json", str(files["ctl2.json"])], files["ctl2.log"])
-        wait_bound(port, ctl2, files["ctl2.log"])
+        ctl2 = spawn_ready([*controller, "--json", str(files["ctl2.json"])], files["ctl2.log"])
         from mavdob.config import load_scenario
         from sim_bridge.bridge import SimBridge
 

@@ -15,7 +15,7 @@ import sys
 import pytest
 
 from mavdob.link.connection import PortInUse, open_link
-from test_guard import free_udp_port, spawn, stop, wait_bound
+from test_guard import free_udp_port, spawn, spawn_ready, stop
 
 OPTION_SETS = {
     "SO_REUSEADDR": [socket.SO_REUSEADDR],
@@ -84,9 +84,8 @@ def test_open_link_on_a_taken_port_raises_port_in_use_naming_it():
 def test_a_running_controller_process_port_cannot_be_bound_again(tmp_path):
     port = free_udp_port()
     log = tmp_path / "controller.log"
-    proc = spawn(["-m", "mavdob", "controller", "--connect", f"udpin:127.0.0.1:{port}", "--scenario", "paper"], log)
+    proc = spawn_ready(["-m", "mavdob", "controller", "--connect", f"udpin:127.0.0.1:{port}", "--scenario", "paper"], log)
     try:
-        wait_bound(port, proc, log)
         for options in OPTION_SETS.values():
             with pytest.raises(OSError) as err:
                 _second_bind(socket.SOCK_DGRAM, port, options)
