@@ -46,6 +46,7 @@ KERNEL_SOURCES = (
     "sim_bridge/disturbances.py",
     "sim_bridge/sensors.py",
     "sim_bridge/simulator.py",
+    "mavdob/studies/batch.py",
 )
 _ROOT = Path(__file__).resolve().parent.parent
 _SOURCES = {(_ROOT / s).resolve() for s in KERNEL_SOURCES}

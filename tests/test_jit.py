@@ -32,7 +32,9 @@ RTOL = 1e-12
 
 
 def assert_same(a, b, what):
-    if isinstance(a, np.ndarray):
+    if isinstance(a, np.ndarray) and a.dtype == bool:
+        assert np.array_equal(a, b), what
+    elif isinstance(a, np.ndarray):
         scale = max(float(np.max(np.abs(b), initial=0.0)), 1e-300)
         assert a.shape == b.shape and np.max(np.abs(a - b), initial=0.0) <= RTOL * scale, what
     elif isinstance(a, tuple):
@@ -131,6 +133,28 @@ def test_core_step(rng, observer):
     meas = (m.specific_force_body_m_s2, m.omega_body_rad_s, m.euler_rad, m.pos_world_m, m.vel_world_m_s)
     outs = (np.empty(3), np.empty(3), np.empty(3), np.empty(4), np.empty(4), np.empty(4))
     compare(core.core_step, *meas, *c._kernel_args, False, *outs)
+
+
+def test_compiled_closed_loop():
+    """batch.fly, the whole loop (sample, core_step, advance, metrics) compiled and as Python, each
+    on a vehicle of its own (the core's state arrays sit in a tuple, which ``compare`` cannot copy)."""
+    from mavdob.studies import batch
+
+    sc = dataclasses.replace(load_scenario("realistic"), duration_s=0.05, settle_time_s=0.02)
+    n = sc.steps
+    runs = []
+    for kernel in (batch.fly, batch.fly.py_func):
+        v = batch.Vehicle(sc, "proposed", np.random.default_rng(2))
+        rec = (np.empty((n, 16)), np.empty((n, 3)), np.empty((n, 6)), np.empty((n, 6)), np.empty((n, 4)),
+               np.zeros(n, dtype=bool))
+        acc = np.zeros(batch.METRIC_SIZE)
+        result = kernel(v.sim_args, v.state, v.omega_held, v.core._kernel_args, v.noise, v.setpoint, 0, n,
+                        v.settle_step, acc, *rec)
+        runs.append((result, v.state, v.omega_held, *v.core._kernel_args, acc, *rec))
+    assert_same(runs[0][0], runs[1][0], "fly result")
+    for i, (x, y) in enumerate(zip(runs[0][1:], runs[1][1:], strict=True)):
+        if isinstance(x, np.ndarray):
+            assert_same(x, y, f"fly array {i}")
 
 
 CLOSED_LOOP = """

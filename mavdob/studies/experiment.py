@@ -16,6 +16,7 @@ from sim_bridge.simulator import Simulator
 
 from mavdob.config import Scenario
 from mavdob.control.core import ControllerCore
+from mavdob.studies import batch
 
 # Table II of the paper (conventional DOB, proposed DOB): whole-run values.
 PAPER_TABLE2 = {
@@ -33,8 +34,8 @@ PAPER_TABLE2 = {
 ERROR_CHANNELS = (("x", "m"), ("y", "m"), ("z", "m"), ("phi", "deg"), ("theta", "deg"), ("psi", "deg"))
 METRIC_KEYS = tuple(f"{kind}_{axis}_{unit}" for axis, unit in ERROR_CHANNELS for kind in ("rms", "max"))
 # A run whose position error passes this, or whose attitude passes 90 deg, has left hover for good.
-DIVERGED_POSITION_M = 100.0
-DIVERGED_ANGLE_RAD = math.pi / 2
+DIVERGED_POSITION_M = batch.DIVERGED_POSITION_M
+DIVERGED_ANGLE_RAD = batch.DIVERGED_ANGLE_RAD
 # "Saturates most of the time": the mixer cut the demand on more than this fraction of steps.
 SATURATED_FRACTION = 0.5
 
@@ -85,14 +86,15 @@ def left_hover(setpoint_m, state) -> bool:
 
 
 def run_inprocess(scenario: Scenario, observer: str, seed: int | None = None) -> RunResult:
-    """Fly ``scenario`` with one observer, simulator and controller in this process."""
+    """Fly ``scenario`` with one observer, simulator and controller in this process, Python calling
+    the simulator and the core once per control period (the reference for ``run_compiled``)."""
     rng = np.random.default_rng(scenario.seed if seed is None else seed)
     sim = Simulator(scenario, rng)
     core = ControllerCore.from_scenario(scenario, observer)
     n = scenario.steps
     # One row per sample; the errors are computed from the states after the run.
-    states, euler_d, dist = np.zeros((n, 16)), np.zeros((n, 3)), np.zeros((n, 6))
-    est, omega, sat = np.zeros((n, 6)), np.zeros((n, 4)), np.zeros(n, dtype=bool)
+    rec = _series(n)
+    states, euler_d, dist, est, omega, sat = rec
     setpoint = tuple(float(c) for c in scenario.reference.setpoint_m)
     diverged = None
     k = 0
@@ -112,7 +114,33 @@ def run_inprocess(scenario: Scenario, observer: str, seed: int | None = None) ->
         except FloatingPointError:
             diverged = t
             break
-    m = k + 1
+    return _result(scenario, observer, rec, k + 1, diverged)
+
+
+def run_compiled(scenario: Scenario, observer: str, seed: int | None = None) -> RunResult:
+    """``run_inprocess`` in one compiled call (``batch.fly``): the same numbers, step by step
+    (tests/test_batch.py), without Python in the loop."""
+    rng = np.random.default_rng(scenario.seed if seed is None else seed)
+    v = batch.Vehicle(scenario, observer, rng)
+    rec = _series(scenario.steps)
+    acc = np.zeros(batch.METRIC_SIZE)
+    m, code = batch.fly(v.sim_args, v.state, v.omega_held, v.core._kernel_args, v.noise, v.setpoint, 0,
+                        scenario.steps, v.settle_step, acc, *rec)
+    # The time of the last sample flown, computed as Simulator.t_s computes it
+    diverged = None if code == batch.FLYING else (m - 1) * scenario.dt_s
+    return _result(scenario, observer, rec, m, diverged)
+
+
+def _series(n: int) -> tuple[np.ndarray, ...]:
+    """Empty run records: states (n, 16), desired angles (n, 3), disturbance (n, 6), estimates (n, 6),
+    rotor commands (n, 4), saturated (n)."""
+    return np.zeros((n, 16)), np.zeros((n, 3)), np.zeros((n, 6)), np.zeros((n, 6)), np.zeros((n, 4)), np.zeros(n, dtype=bool)
+
+
+def _result(scenario: Scenario, observer: str, rec, m: int, diverged: float | None) -> RunResult:
+    """The RunResult of the first m samples of the records ``rec`` (see ``_series``)."""
+    states, euler_d, dist, est, omega, sat = rec
+    setpoint = tuple(float(c) for c in scenario.reference.setpoint_m)
     return RunResult(
         scenario=scenario.name,
         observer=observer,
@@ -163,7 +191,7 @@ def summarize(result: RunResult, settle_time_s: float) -> dict:
     return summarize_errors(result.t_s, result.error, result.saturated, settle_time_s, result.diverged_at_s)
 
 
-def table2(scenario: Scenario, observers, runner=run_inprocess) -> dict:
+def table2(scenario: Scenario, observers, runner=run_compiled) -> dict:
     """Run every observer on the same scenario (same seed: the same noise) -> the Table II JSON."""
     results = {obs: runner(scenario, obs) for obs in observers}
     return {

@@ -1,0 +1,185 @@
+"""The whole closed loop in compiled code: many control periods, and many vehicles, per call.
+
+``experiment.run_inprocess`` calls from Python, once per control period, ``Simulator.measure``,
+``ControllerCore.update`` and ``Simulator.step``.  Here one numba kernel (``fly``) runs those same
+kernels (``simulator.sample``, ``core.core_step``, ``simulator.advance``) in a loop over the
+periods, and ``fly_batch`` runs ``fly`` over a list of vehicles.  No equation is written twice: the
+loop only moves arrays between the kernels, in the order run_inprocess calls them, so it flies the
+same IEEE arithmetic and the same numbers (tests/test_batch.py compares them step by step).
+
+One vehicle is described by three things (``vehicle``):
+  - ``sim``: the plant, disturbance and sensor constants (``sim_tuple``), and the true state and
+    held rotor command, advanced in place;
+  - ``core``: the controller core's ``ControllerCore._kernel_args``, whatever that tuple holds: the
+    loop passes it on to ``core_step`` as ``*core``, so an observer or a law that adds arguments
+    there needs no change here (the layout core_step must keep: the five measured vectors first,
+    then ``*_kernel_args``, then the command filter's "initialise" flag, then the six outputs);
+  - ``noise``: the sensors' standard normals, (steps, 15), drawn before the run from the same numpy
+    Generator in the same order as ``Simulator.measure`` draws them (one row of 15 per sample:
+    ``rng.standard_normal((n, 15))`` is the same stream as n draws of 15).
+
+The loop can stop and resume (steps ``k0`` to ``k1``): every state lives in arrays.  It records the
+time series (for Table II and its figures) or only the sums that the Table II metrics need
+(``METRIC_*``), so a sweep keeps no series.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from mavdob._jit import assign, jit
+from mavdob.control.core import ControllerCore, core_step
+from mavdob.config import Scenario
+from sim_bridge.model import N_STATE
+from sim_bridge.simulator import Simulator, advance, sample
+
+# Where a run has left hover for good (experiment.run_inprocess uses these too): a position error
+# past DIVERGED_POSITION_M or a roll or pitch angle past DIVERGED_ANGLE_RAD.
+DIVERGED_POSITION_M = 100.0
+DIVERGED_ANGLE_RAD = math.pi / 2
+
+# Layout of one vehicle's metric accumulator (``fly``'s ``acc``): per error channel
+# (e_x, e_y, e_z [m], e_phi, e_theta, e_psi [deg]) the sum of squares and the largest |e|, over the
+# whole run and over t >= settle time; then the sample counts and the saturated-step count.
+METRIC_SUMSQ, METRIC_MAX, METRIC_SUMSQ_SETTLED, METRIC_MAX_SETTLED = 0, 6, 12, 18
+METRIC_STEPS, METRIC_STEPS_SETTLED, METRIC_SATURATED = 24, 25, 26
+METRIC_SIZE = 27
+
+# Divergence codes (``fly``'s return value)
+FLYING, LEFT_HOVER, NOT_FINITE = 0, 1, 2
+
+
+@jit
+def fly(sim, state, omega_held, core, noise, setpoint, k0, k1, settle_step, acc, rec_state, rec_euler_d, rec_dist,
+        rec_est, rec_omega, rec_sat) -> tuple[int, int]:
+    """Steps k0 .. k1-1 of one vehicle, exactly as run_inprocess flies them.
+
+    sim = (dt_s, h_s, substeps, w_lo, w_hi, c, alloc, spin, waves, gains, std, accel_bias, gyro_bias, g)
+    (``sim_tuple``); state (16) and omega_held (4) are the simulator's, advanced in place; core is
+    ``ControllerCore._kernel_args``, advanced in place; noise row k is sample k's 15 normals.
+    acc (METRIC_SIZE) accumulates the metrics; rec_* (rows per step, or 0 rows: not recorded) take
+    the run_inprocess series.  Returns (steps done so far, divergence code); on divergence at step k
+    that step is recorded and counted, as run_inprocess does, and the run must not be resumed."""
+    dt_s, h_s, substeps, w_lo, w_hi, c, alloc, spin, waves, gains, std, accel_bias, gyro_bias, g = sim
+    record = rec_state.shape[0] > 0
+    d, values, new_state = np.empty(6), np.empty(15), np.empty(N_STATE)
+    f_hat, tau_hat, euler_d = np.empty(3), np.empty(3), np.empty(3)
+    u_demand, omega_cmd, u_achieved = np.empty(4), np.empty(4), np.empty(4)
+    e = np.empty(6)
+    rad_to_deg = 180.0 / math.pi
+    for k in range(k0, k1):
+        t = k * dt_s
+        sample(state, omega_held, t, c, alloc, spin, waves, gains, noise[k], std, accel_bias, gyro_bias, g, d, values)
+        saturated = core_step(values[0:3], values[3:6], values[6:9], values[9:12], values[12:15], *core, k == 0,
+                              f_hat, tau_hat, euler_d, u_demand, omega_cmd, u_achieved)
+        if record:
+            assign(rec_state[k], state)
+            assign(rec_euler_d[k], euler_d)
+            assign(rec_dist[k], d)
+            assign(rec_est[k, 0:3], f_hat)
+            assign(rec_est[k, 3:6], tau_hat)
+            assign(rec_omega[k], omega_cmd)
+            rec_sat[k] = saturated
+        # Errors of eq. (22) and (34), as experiment.error_vector computes them
+        for i in range(3):
+            e[i] = setpoint[i] - state[i]
+            e[3 + i] = euler_d[i] - state[6 + i]
+        e[5] = (e[5] + math.pi) % (2 * math.pi) - math.pi
+        for i in range(3, 6):
+            e[i] *= rad_to_deg
+        settled = k >= settle_step
+        for i in range(6):
+            sq, mag = e[i] * e[i], abs(e[i])
+            acc[METRIC_SUMSQ + i] += sq
+            acc[METRIC_MAX + i] = max(acc[METRIC_MAX + i], mag)
+            if settled:
+                acc[METRIC_SUMSQ_SETTLED + i] += sq
+                acc[METRIC_MAX_SETTLED + i] = max(acc[METRIC_MAX_SETTLED + i], mag)
+        acc[METRIC_STEPS] += 1.0
+        acc[METRIC_STEPS_SETTLED] += 1.0 if settled else 0.0
+        acc[METRIC_SATURATED] += 1.0 if saturated else 0.0
+        if (abs(setpoint[0] - state[0]) > DIVERGED_POSITION_M or abs(setpoint[1] - state[1]) > DIVERGED_POSITION_M
+                or abs(setpoint[2] - state[2]) > DIVERGED_POSITION_M or abs(state[6]) > DIVERGED_ANGLE_RAD
+                or abs(state[7]) > DIVERGED_ANGLE_RAD):
+            return k + 1, LEFT_HOVER
+        finite = advance(state, omega_cmd, t, h_s, substeps, w_lo, w_hi, c, alloc, spin, waves, gains, omega_held,
+                         new_state)
+        assign(state, new_state)
+        if not finite:
+            return k + 1, NOT_FINITE
+    return k1, FLYING
+
+
+@jit
+def fly_batch(sims, states, omegas, cores, noises, noise_index, setpoints, k0, k1, settle_steps, accs, steps,
+              codes) -> None:
+    """``fly`` for every vehicle b of a batch, steps k0 .. k1-1 (vehicles already diverged are left alone).
+
+    sims, cores: lists (numba typed) of the per-vehicle tuples; states (B, 16), omegas (B, 4),
+    setpoints (B, 3), settle_steps (B), accs (B, METRIC_SIZE), steps and codes (B) as ``fly``'s
+    results; noises (S, n, 15) with noise_index[b] the row of vehicle b (vehicles flying the same
+    sample with different observers share one draw)."""
+    # Nothing recorded: zero-row series
+    r16, r3, r6, r4, rsat = np.empty((0, N_STATE)), np.empty((0, 3)), np.empty((0, 6)), np.empty((0, 4)), np.empty(0, dtype=np.bool_)
+    for b in range(len(cores)):
+        if codes[b] != FLYING:
+            continue
+        done, code = fly(sims[b], states[b], omegas[b], cores[b], noises[noise_index[b]], setpoints[b], k0, k1,
+                         settle_steps[b], accs[b], r16, r3, r6, r6, r4, rsat)
+        steps[b], codes[b] = done, code
+
+
+def sim_tuple(sim: Simulator) -> tuple:
+    """The constants ``fly`` reads from a Simulator, in its order (what Simulator.measure and .step pass)."""
+    m, d, s = sim.model, sim.disturbance, sim.sensors
+    return (float(sim.dt_s), sim.dt_s / sim.substeps, int(sim.substeps), float(m.w_min), float(m.w_max), m.constants,
+            m.alloc, m.spin, d.waves, d.gains, s.std, s.accel_bias, s.gyro_bias, float(s.g))
+
+
+class Vehicle:
+    """One vehicle of a compiled run: a Simulator and a ControllerCore, and the arrays ``fly`` advances.
+
+    ``rng`` is used as run_inprocess uses it: the simulator is built with it (no draw), then all the
+    sensor normals of ``steps`` samples are drawn at once (or pass ``noise`` drawn elsewhere)."""
+
+    def __init__(self, scenario: Scenario, observer: str, rng: np.random.Generator | None = None,
+                 noise: np.ndarray | None = None):
+        self.scenario, self.observer = scenario, observer
+        self.sim = Simulator(scenario, rng if rng is not None else np.random.default_rng(0))
+        self.core = ControllerCore.from_scenario(scenario, observer)
+        self.noise = noise if noise is not None else draw_noise(self.sim.sensors.rng, scenario.steps)
+        self.sim_args = sim_tuple(self.sim)
+        self.state = self.sim.state.copy()
+        self.omega_held = self.sim.omega_cmd.copy()
+        self.setpoint = np.array(scenario.reference.setpoint_m, dtype=float)
+        self.settle_step = settle_step(scenario)
+
+
+def draw_noise(rng: np.random.Generator, steps: int) -> np.ndarray:
+    """The sensor normals of ``steps`` samples, in Simulator.measure's order (one row of 15 per sample)."""
+    return rng.standard_normal((steps, 15))
+
+
+def settle_step(scenario: Scenario) -> int:
+    """The first step k with t = k dt >= settle_time_s (as experiment.error_metrics selects them)."""
+    k = int(math.floor(scenario.settle_time_s / scenario.dt_s))
+    while k * scenario.dt_s < scenario.settle_time_s:
+        k += 1
+    while k > 0 and (k - 1) * scenario.dt_s >= scenario.settle_time_s:
+        k -= 1
+    return k
+
+
+def metrics_from_acc(acc: np.ndarray) -> tuple[dict, dict]:
+    """(whole-run, settled) Table II metrics from a ``fly`` accumulator, keyed as experiment.error_metrics."""
+    names = ("x_m", "y_m", "z_m", "phi_deg", "theta_deg", "psi_deg")
+    n, n_settled = acc[METRIC_STEPS], acc[METRIC_STEPS_SETTLED]
+    whole, settled = {}, {}
+    for i, name in enumerate(names):
+        whole[f"rms_{name}"] = math.sqrt(acc[METRIC_SUMSQ + i] / n) if n else None
+        whole[f"max_{name}"] = float(acc[METRIC_MAX + i]) if n else None
+        settled[f"rms_{name}"] = math.sqrt(acc[METRIC_SUMSQ_SETTLED + i] / n_settled) if n_settled else None
+        settled[f"max_{name}"] = float(acc[METRIC_MAX_SETTLED + i]) if n_settled else None
+    return whole, settled

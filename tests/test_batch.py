@@ -1,0 +1,117 @@
+"""The compiled closed loop (studies/batch.py) flies the numbers of the Python-driven loop.
+
+``run_inprocess`` calls the simulator and the core from Python once per control period;
+``run_compiled`` and ``fly_batch`` run the same kernels in one compiled loop.  The arithmetic is
+the same IEEE arithmetic in the same order and the noise the same draws, so the series must be
+equal bit for bit, step by step (tolerance 0), including the step at which a run diverges.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from numba.typed import List
+
+from mavdob.config import load_scenario
+from mavdob.studies import batch
+from mavdob.studies.experiment import error_metrics, run_compiled, run_inprocess, table2
+
+SERIES = ("t_s", "error", "position_m", "euler_rad", "euler_d_rad", "disturbance", "estimate", "omega_rad_s",
+          "saturated")
+
+
+def short(name: str, duration_s: float, **changes):
+    return dataclasses.replace(load_scenario(name), duration_s=duration_s, **changes)
+
+
+@pytest.mark.parametrize(("scenario", "observer", "duration_s"), [
+    ("paper", "proposed", 0.6),
+    ("paper", "conventional-matched", 0.3),
+    ("realistic", "conventional", 0.6),  # rotor limits and motor lag: the mixer saturates
+    ("px4x", "proposed", 0.3),
+    ("paper", "none", 2.0),  # overturns at 1.47 s: the divergence step must agree too
+])
+def test_compiled_loop_equals_the_python_loop_step_by_step(scenario, observer, duration_s):
+    sc = short(scenario, duration_s)
+    fast, slow = run_compiled(sc, observer), run_inprocess(sc, observer)
+    for name in SERIES:
+        a, b = getattr(fast, name), getattr(slow, name)
+        assert a.shape == b.shape, name
+        assert np.array_equal(a, b), f"{name}: first difference at step {int(np.argmax(np.any((a != b).reshape(len(a), -1), axis=1)))}"
+    assert fast.diverged_at_s == slow.diverged_at_s
+    if observer == "none":
+        assert fast.diverged_at_s is not None and 1.0 < fast.diverged_at_s < 2.0
+    if scenario == "realistic":
+        assert fast.saturated.any()  # the case exercises the mixer's saturation branch
+
+
+def test_another_seed_gives_other_noise_and_the_same_agreement():
+    sc = short("paper", 0.2)
+    a, b = run_compiled(sc, "proposed", seed=5), run_inprocess(sc, "proposed", seed=5)
+    assert np.array_equal(a.error, b.error)
+    assert not np.array_equal(a.error, run_compiled(sc, "proposed").error)
+
+
+def test_the_noise_drawn_at_once_is_the_stream_drawn_per_sample():
+    one = batch.draw_noise(np.random.default_rng(3), 50)
+    rng = np.random.default_rng(3)
+    assert np.array_equal(one, np.stack([rng.standard_normal(15) for _ in range(50)]))
+
+
+def test_table2_flies_the_compiled_loop_with_the_python_loops_numbers():
+    sc = short("paper", 0.4)
+    fast, _ = table2(sc, ["conventional", "proposed"])
+    slow, _ = table2(sc, ["conventional", "proposed"], runner=run_inprocess)
+    assert fast == slow
+
+
+def vehicles(sc, observers):
+    """One sample (one noise draw) flown by several observers, as a sweep batches them."""
+    noise = batch.draw_noise(np.random.default_rng(sc.seed), sc.steps)
+    return [batch.Vehicle(sc, obs, noise=noise) for obs in observers], noise
+
+
+def run_batch(vs, noise, chunks):
+    sims, cores = List(), List()
+    for v in vs:
+        sims.append(v.sim_args)
+        cores.append(v.core._kernel_args)
+    b = len(vs)
+    states, omegas = np.stack([v.state for v in vs]), np.stack([v.omega_held for v in vs])
+    accs, steps, codes = np.zeros((b, batch.METRIC_SIZE)), np.zeros(b, dtype=np.int64), np.zeros(b, dtype=np.int64)
+    setpoints = np.stack([v.setpoint for v in vs])
+    settle = np.array([v.settle_step for v in vs], dtype=np.int64)
+    for k0, k1 in chunks:
+        batch.fly_batch(sims, states, omegas, cores, noise[None], np.zeros(b, dtype=np.int64), setpoints, k0, k1, settle,
+                        accs, steps, codes)
+    return accs, steps, codes
+
+
+def test_a_batch_flown_in_chunks_gives_each_vehicles_own_run():
+    sc = short("paper", 2.0, settle_time_s=0.5)
+    observers = ["none", "conventional", "proposed", "conventional-matched"]
+    vs, noise = vehicles(sc, observers)
+    accs, steps, codes = run_batch(vs, noise, [(0, 700), (700, 1300), (1300, sc.steps)])
+    for i, obs in enumerate(observers):
+        ref = run_inprocess(sc, obs)
+        assert steps[i] == ref.t_s.size
+        assert (codes[i] != batch.FLYING) == (ref.diverged_at_s is not None), obs
+        whole, settled = batch.metrics_from_acc(accs[i])
+        # Sums in step order against numpy's pairwise sums: equal to rounding
+        for got, want in ((whole, error_metrics(ref.t_s, ref.error)), (settled, error_metrics(ref.t_s, ref.error, 0.5))):
+            for key, value in want.items():
+                assert got[key] == pytest.approx(value, rel=1e-12), (obs, key)
+        assert accs[i, batch.METRIC_SATURATED] == ref.saturated.sum()
+    assert codes[0] == batch.LEFT_HOVER and codes[2] == batch.FLYING
+
+
+def test_settle_step_is_the_first_sample_at_or_after_the_settle_time():
+    for rate, settle in ((1000.0, 5.0), (300.0, 0.1), (1000.0, 0.0), (977.0, 1.2345)):
+        sc = dataclasses.replace(load_scenario("paper"), control_rate_hz=rate, settle_time_s=settle)
+        k = batch.settle_step(sc)
+        t = np.arange(k + 2) * sc.dt_s
+        assert t[k] >= settle and (k == 0 or t[k - 1] < settle)
+    assert math.isclose(batch.DIVERGED_ANGLE_RAD, math.pi / 2)
