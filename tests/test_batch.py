@@ -13,7 +13,6 @@ import math
 
 import numpy as np
 import pytest
-from numba.typed import List
 
 from mavdob.config import load_scenario
 from mavdob.studies import batch
@@ -74,27 +73,11 @@ def vehicles(sc, observers):
     return [batch.Vehicle(sc, obs, noise=noise) for obs in observers], noise
 
 
-def run_batch(vs, noise, chunks):
-    sims, cores = List(), List()
-    for v in vs:
-        sims.append(v.sim_args)
-        cores.append(v.core._kernel_args)
-    b = len(vs)
-    states, omegas = np.stack([v.state for v in vs]), np.stack([v.omega_held for v in vs])
-    accs, steps, codes = np.zeros((b, batch.METRIC_SIZE)), np.zeros(b, dtype=np.int64), np.zeros(b, dtype=np.int64)
-    setpoints = np.stack([v.setpoint for v in vs])
-    settle = np.array([v.settle_step for v in vs], dtype=np.int64)
-    for k0, k1 in chunks:
-        batch.fly_batch(sims, states, omegas, cores, noise[None], np.zeros(b, dtype=np.int64), setpoints, k0, k1, settle,
-                        accs, steps, codes)
-    return accs, steps, codes
-
-
 def test_a_batch_flown_in_chunks_gives_each_vehicles_own_run():
     sc = short("paper", 2.0, settle_time_s=0.5)
     observers = ["none", "conventional", "proposed", "conventional-matched"]
     vs, noise = vehicles(sc, observers)
-    accs, steps, codes = run_batch(vs, noise, [(0, 700), (700, 1300), (1300, sc.steps)])
+    accs, steps, codes = batch.fly_vehicles(vs, noise[None], [0] * len(vs), [(0, 700), (700, 1300), (1300, sc.steps)])
     for i, obs in enumerate(observers):
         ref = run_inprocess(sc, obs)
         assert steps[i] == ref.t_s.size

@@ -19,6 +19,7 @@ COMMANDS = {
     "replay": ("mavdob.commands.replay", "replay a MAVLink capture (.tlog): re-run the controller on our own link, or the observers on an autopilot's"),
     "proxy": ("mavdob.commands.proxy", 'relay a MAVLink UDP link with seeded loss, bursts, duplication, reordering, delay, corruption, blackout'),
     "fuzz": ("mavdob.commands.fuzz", 'feed generated and mutated MAVLink frames to the receiving code of the controller and the simulator'),
+    "sweep": ("mavdob.commands.sweep", 'fly thousands of in-process flights over varied scenario keys (Monte Carlo or grid), every observer on each draw'),
     "robustness": ("mavdob.commands.robustness", 'Table II RMS errors in real time through the fault proxy: loss 0-30 %, bursts, jitter; PASS/FAIL targets'),
 }
 

@@ -183,3 +183,25 @@ def metrics_from_acc(acc: np.ndarray) -> tuple[dict, dict]:
         settled[f"rms_{name}"] = math.sqrt(acc[METRIC_SUMSQ_SETTLED + i] / n_settled) if n_settled else None
         settled[f"max_{name}"] = float(acc[METRIC_MAX_SETTLED + i]) if n_settled else None
     return whole, settled
+
+
+def fly_vehicles(vehicles: list[Vehicle], noises: np.ndarray, noise_index, chunks=None):
+    """Fly vehicles side by side with ``fly_batch``; returns (accumulators (B, METRIC_SIZE), steps
+    flown (B), divergence codes (B)).  noises (S, n, 15), noise_index[b] = vehicle b's row;
+    ``chunks`` = [(k0, k1), ...] to fly in pieces (default: the whole run in one call)."""
+    from numba.typed import List
+
+    sims, cores = List(), List()
+    for v in vehicles:
+        sims.append(v.sim_args)
+        cores.append(v.core._kernel_args)
+    b = len(vehicles)
+    states, omegas = np.stack([v.state for v in vehicles]), np.stack([v.omega_held for v in vehicles])
+    accs = np.zeros((b, METRIC_SIZE))
+    steps, codes = np.zeros(b, dtype=np.int64), np.zeros(b, dtype=np.int64)
+    setpoints = np.stack([v.setpoint for v in vehicles])
+    settle = np.array([v.settle_step for v in vehicles], dtype=np.int64)
+    index = np.asarray(noise_index, dtype=np.int64)
+    for k0, k1 in chunks or [(0, noises.shape[1])]:
+        fly_batch(sims, states, omegas, cores, noises, index, setpoints, k0, k1, settle, accs, steps, codes)
+    return accs, steps, codes
