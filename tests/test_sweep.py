@@ -159,3 +159,10 @@ def test_the_command_writes_rows_summary_and_figures(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "mavdob", "sweep", str(tmp_path / "missing.toml")],
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "no such sweep spec" in bad.stderr
+
+
+def test_the_fast_scenario_build_equals_the_checked_one(spec):
+    for i in range(spec.total):
+        values, _ = spec.sample(i)
+        assert spec.scenario(values) == spec.checked_scenario(values)
+    assert spec.scenario(values).uncertainty.mass_factor == values["uncertainty.mass_factor"]

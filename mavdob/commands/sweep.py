@@ -50,6 +50,12 @@ def _count(text: str) -> int:
 
 
 def run(args) -> int:
+    import os
+
+    # Before numpy loads (the workers inherit it): the filter design's tiny matrices run several
+    # times slower with BLAS threads spinning on the cores the flights need.
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
     from mavdob.config import ConfigError
     from mavdob.studies.sweep import format_summary, load_spec, run_sweep, summarize, write_table
 

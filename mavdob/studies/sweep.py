@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 import itertools
 import math
 import tomllib
@@ -111,17 +112,39 @@ class SweepSpec:
         values.update({v.key: x for v, x in zip(self.grids, self.grid_points[g])})
         return {v.key: values[v.key] for v in self.vary}, noise_rng
 
-    def scenario(self, values: dict) -> Scenario:
-        """The base scenario with the varied keys set (checked as a scenario file is)."""
+    def checked_scenario(self, values: dict) -> Scenario:
+        """The base scenario with the varied keys set, checked as a scenario file is (names the key
+        and the allowed range).  ``spec_from_dict`` checks every range's ends and every grid value
+        this way; the values in between lie in the same ranges."""
         doc = copy.deepcopy(self.base)
         doc["duration_s"], doc["settle_time_s"], doc["seed"] = self.duration_s, self.settle_time_s, self.seed
         for key, value in values.items():
             if key != FREQUENCY_FACTOR:
                 _set_dotted(doc, key, value, self.name)
-        sc = scenario_from_dict(doc, f"{self.name} [vary] on {self.base_where}")
-        if FREQUENCY_FACTOR in values:
-            sc = scale_frequencies(sc, values[FREQUENCY_FACTOR])
-        return sc
+        return _frequency(scenario_from_dict(doc, f"{self.name} [vary] on {self.base_where}"), values)
+
+    @functools.cached_property
+    def _base_scenario(self) -> Scenario:
+        return self.checked_scenario({})
+
+    def scenario(self, values: dict) -> Scenario:
+        """``checked_scenario`` without parsing the document again for every sample (a scenario
+        build checks every field: about 10 ms, as long as flying a 2 s run)."""
+        sc = self._base_scenario
+        for key, value in values.items():
+            if key != FREQUENCY_FACTOR:
+                sc = _replace_dotted(sc, key.split("."), value)
+        return _frequency(sc, values)
+
+
+def _replace_dotted(obj, parts: list[str], value):
+    head = parts[0]
+    new = value if len(parts) == 1 else _replace_dotted(getattr(obj, head), parts[1:], value)
+    return dataclasses.replace(obj, **{head: new})
+
+
+def _frequency(sc: Scenario, values: dict) -> Scenario:
+    return scale_frequencies(sc, values[FREQUENCY_FACTOR]) if FREQUENCY_FACTOR in values else sc
 
 
 def scale_frequencies(sc: Scenario, factor: float) -> Scenario:
@@ -218,10 +241,10 @@ def spec_from_dict(data: dict, where: str = "<spec>", spec_dir: Path = Path(".")
     )
     # Every corner of the ranges and every grid value must make a valid scenario: fail now, not in a worker.
     for corner in ("lo", "hi"):
-        spec.scenario({**{v.key: getattr(v, corner) for v in spec.ranges}, **{v.key: v.grid[0] for v in spec.grids}})
+        spec.checked_scenario({**{v.key: getattr(v, corner) for v in spec.ranges}, **{v.key: v.grid[0] for v in spec.grids}})
     for v in spec.grids:
         for x in v.grid:
-            spec.scenario({**{r.key: r.lo for r in spec.ranges}, **{g.key: g.grid[0] for g in spec.grids}, v.key: x})
+            spec.checked_scenario({**{r.key: r.lo for r in spec.ranges}, **{g.key: g.grid[0] for g in spec.grids}, v.key: x})
     return spec
 
 
