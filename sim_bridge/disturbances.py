@@ -7,9 +7,11 @@ sin(t) + sum_{l=1..5} 2 sin(2 pi 5 l t).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from mavdob._jit import assign, jit, matvec, preload
+from mavdob._jit import jit, preload
 from mavdob.config import AXES, DisturbanceSpec
 from mavdob.params import VehicleParams
 
@@ -17,8 +19,16 @@ from mavdob.params import VehicleParams
 @jit
 def periodic(t_s, waves, gains, out) -> None:
     """Eq. (46)-(47) at time t: out = gains @ sin(w t + phase), waves = rows (w, phase) of the
-    distinct sinusoids, gains (6 x sinusoids) = each axis's amplitude of each."""
-    assign(out, matvec(gains, np.sin(waves[0] * t_s + waves[1])))
+    distinct sinusoids, gains (6 x sinusoids) = each axis's amplitude of each.
+
+    Summed term by term in the order of ``matvec`` (so the same rounding), with no temporary array:
+    the loop calls this three times per RK4 step."""
+    for i in range(out.size):
+        out[i] = 0.0
+    for j in range(waves.shape[1]):
+        s = math.sin(waves[0, j] * t_s + waves[1, j])
+        for i in range(out.size):
+            out[i] += gains[i, j] * s
 
 
 class PeriodicDisturbance:

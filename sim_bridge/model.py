@@ -40,12 +40,12 @@ N_STATE = 16
 @jit
 def generalized_forces(w, alloc, spin) -> tuple[float, float, float, float, float]:
     """Eq. (10) and (8): (U1, U2, U3, U4, Omega) from rotor speeds w; alloc = A of eq. (10), spin = s_i."""
-    w2 = w * np.abs(w)  # signed: a reversible rotor pushes both ways
-    r1, r2, r3, r4 = alloc[0], alloc[1], alloc[2], alloc[3]
-    U1 = r1[0] * w2[0] + r1[1] * w2[1] + r1[2] * w2[2] + r1[3] * w2[3]
-    U2 = r2[0] * w2[0] + r2[1] * w2[1] + r2[2] * w2[2] + r2[3] * w2[3]
-    U3 = r3[0] * w2[0] + r3[1] * w2[1] + r3[2] * w2[2] + r3[3] * w2[3]
-    U4 = r4[0] * w2[0] + r4[1] * w2[1] + r4[2] * w2[2] + r4[3] * w2[3]
+    # signed squares: a reversible rotor pushes both ways (scalars: no temporary array)
+    s0, s1, s2, s3 = w[0] * abs(w[0]), w[1] * abs(w[1]), w[2] * abs(w[2]), w[3] * abs(w[3])
+    U1 = alloc[0, 0] * s0 + alloc[0, 1] * s1 + alloc[0, 2] * s2 + alloc[0, 3] * s3
+    U2 = alloc[1, 0] * s0 + alloc[1, 1] * s1 + alloc[1, 2] * s2 + alloc[1, 3] * s3
+    U3 = alloc[2, 0] * s0 + alloc[2, 1] * s1 + alloc[2, 2] * s2 + alloc[2, 3] * s3
+    U4 = alloc[3, 0] * s0 + alloc[3, 1] * s1 + alloc[3, 2] * s2 + alloc[3, 3] * s3
     Om = spin[0] * w[0] + spin[1] * w[1] + spin[2] * w[2] + spin[3] * w[3]
     return U1, U2, U3, U4, Om
 
@@ -77,26 +77,33 @@ def derivative(x, omega_cmd, d, c, alloc, spin, out) -> None:
     out[10] = (Izz - Ixx) / Iyy * p * r + JT * p * Om / Iyy + U3 / Iyy + d[4]
     out[11] = (Ixx - Iyy) / Izz * p * q + U4 / Izz + d[5]
     # Motors: a first-order lag, or (k_motor = 0) rotor speeds that are their commands
-    if k_motor > 0.0:
-        assign(out[12:16], k_motor * (omega_cmd - x[12:16]))
-    else:
-        out[12:16] = 0.0
+    for i in range(4):
+        out[12 + i] = k_motor * (omega_cmd[i] - x[12 + i]) if k_motor > 0.0 else 0.0
 
 
 @jit
 def rk4_step(x, omega_cmd, d0, dm, d1, h_s, c, alloc, spin, out) -> None:
     """Classical RK4 over h with the (clipped) rotor commands held and d = d0, dm, d1 at t, t + h/2, t + h.
 
-    Writes the new state to out."""
-    x0 = x.copy()
+    Writes the new state to out (which may be x itself).  One scratch array for the stages, the
+    element-wise sums written out in numpy's order of evaluation (so the same rounding)."""
+    scratch = np.empty((6, N_STATE))
+    x0, xs, k1, k2, k3, k4 = scratch[0], scratch[1], scratch[2], scratch[3], scratch[4], scratch[5]
+    assign(x0, x)
     if not c[6] > 0.0:
         assign(x0[12:16], omega_cmd)  # no motor lag: the rotors follow their commands at once
-    k1, k2, k3, k4 = np.empty(N_STATE), np.empty(N_STATE), np.empty(N_STATE), np.empty(N_STATE)
     derivative(x0, omega_cmd, d0, c, alloc, spin, k1)
-    derivative(x0 + 0.5 * h_s * k1, omega_cmd, dm, c, alloc, spin, k2)
-    derivative(x0 + 0.5 * h_s * k2, omega_cmd, dm, c, alloc, spin, k3)
-    derivative(x0 + h_s * k3, omega_cmd, d1, c, alloc, spin, k4)
-    assign(out, x0 + h_s / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4))
+    for i in range(N_STATE):
+        xs[i] = x0[i] + 0.5 * h_s * k1[i]
+    derivative(xs, omega_cmd, dm, c, alloc, spin, k2)
+    for i in range(N_STATE):
+        xs[i] = x0[i] + 0.5 * h_s * k2[i]
+    derivative(xs, omega_cmd, dm, c, alloc, spin, k3)
+    for i in range(N_STATE):
+        xs[i] = x0[i] + h_s * k3[i]
+    derivative(xs, omega_cmd, d1, c, alloc, spin, k4)
+    for i in range(N_STATE):
+        out[i] = x0[i] + h_s / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
 
 
 @jit

@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from mavdob._jit import assign, jit, matvec
+from mavdob._jit import jit
 from mavdob.config import NoiseSpec
 from mavdob.frames import flip_yz, rotation_zyx
 from mavdob.params import (
@@ -32,14 +32,17 @@ def sense(state, accel_world_m_s2, normals, std, accel_bias, gyro_bias, g, out) 
     """The 15 measured values (specific force, body rates, Euler angles, position, velocity) of the
     state (see model.py) moving with acceleration a (NWU), with white noise std * normals and biases."""
     R = rotation_zyx(state[6], state[7], state[8])
-    a = accel_world_m_s2.copy()
-    a[2] += g
-    n = normals * std
-    assign(out[0:3], matvec(R.T, a) + accel_bias + n[0:3])  # f = R^T (a - g_vec), g_vec = (0, 0, -g)
-    assign(out[3:6], state[9:12] + gyro_bias + n[3:6])
-    assign(out[6:9], state[6:9] + n[6:9])
-    assign(out[9:12], state[0:3] + n[9:12])
-    assign(out[12:15], state[3:6] + n[12:15])
+    a0, a1, a2 = accel_world_m_s2[0], accel_world_m_s2[1], accel_world_m_s2[2] + g
+    for i in range(3):
+        # f = R^T (a - g_vec), g_vec = (0, 0, -g); summed as matvec(R.T, a) sums (the same rounding)
+        f = 0.0 + R[0, i] * a0
+        f += R[1, i] * a1
+        f += R[2, i] * a2
+        out[i] = f + accel_bias[i] + normals[i] * std[i]
+        out[3 + i] = state[9 + i] + gyro_bias[i] + normals[3 + i] * std[3 + i]
+        out[6 + i] = state[6 + i] + normals[6 + i] * std[6 + i]
+        out[9 + i] = state[i] + normals[9 + i] * std[9 + i]
+        out[12 + i] = state[3 + i] + normals[12 + i] * std[12 + i]
 
 
 class SensorModel:

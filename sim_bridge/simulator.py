@@ -7,6 +7,8 @@ control period divided by ``physics_substeps``.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from mavdob._jit import assign, jit, preload
@@ -24,15 +26,19 @@ def advance(x, omega_cmd, t0_s, h_s, substeps, lo, hi, c, alloc, spin, waves, ga
     ``substeps`` RK4 steps of h, the disturbance of eq. (46)-(47) evaluated at each stage.
     Writes the new state to out; returns False if it is not finite."""
     clip(omega_cmd, lo, hi, omega_held)
-    d0, dm, d1 = np.empty(6), np.empty(6), np.empty(6)
+    d = np.empty((3, 6))
+    d0, dm, d1 = d[0], d[1], d[2]
     assign(out, x)
     for i in range(substeps):
         t = t0_s + i * h_s
         periodic(t, waves, gains, d0)
         periodic(t + 0.5 * h_s, waves, gains, dm)
         periodic(t + h_s, waves, gains, d1)
-        rk4_step(out.copy(), omega_held, d0, dm, d1, h_s, c, alloc, spin, out)
-    return bool(np.all(np.isfinite(out)))
+        rk4_step(out, omega_held, d0, dm, d1, h_s, c, alloc, spin, out)
+    for i in range(out.size):
+        if not math.isfinite(out[i]):
+            return False
+    return True
 
 
 @jit

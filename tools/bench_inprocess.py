@@ -346,10 +346,15 @@ def main(argv=None) -> int:
         print(f"... profiling {args.profile}", file=sys.stderr, flush=True)
         res["profile"] = {"observer": args.profile, "text": profile_run(scenario, args.profile)}
     print(report(res))
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(res, indent=2))
+    write_json(args.json, res)
     return 0
+
+
+def write_json(path: Path | None, res: dict) -> None:
+    """The benchmark's numbers as JSON at ``path`` (nothing when None)."""
+    if path:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(res, indent=2))
 
 
 if __name__ == "__main__":

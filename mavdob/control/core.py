@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mavdob._jit import assign, jit, matvec, preload
+from mavdob._jit import assign, jit, preload
 from mavdob.config import ObserverSpec, Scenario
 from mavdob.control.laws import AttitudeController, PositionController, attitude_law, command_filter_step, position_law
 from mavdob.control.filters import filter_step
@@ -132,16 +132,25 @@ def core_step(
     """ControllerCore.update in compiled code: the same observers, laws and mixer that the classes
     call, in one call from Python.  Advances the filters' states and the applied commands in place;
     returns True when the mixer cut the demand."""
+    # The small vectors below share one scratch array (this runs every sample).
+    scratch = np.zeros(14)
+    dob_in, zero, mu, angles_d = scratch[0:6], scratch[6:9], scratch[9:12], scratch[12:14]
     # Measured world acceleration from the specific force: a = R f + (0, 0, -g).
-    accel_world = matvec(rotation_zyx(euler[0], euler[1], euler[2]), f_body)
-    accel_world[2] -= g
-    filter_step(abdob_M, abdob_x, accel_world - mu_applied, f_hat)  # AbDOB, eq. (26)
-    filter_step(vbdob_M, vbdob_x, np.concatenate((omega_body, ang_acc_applied)), tau_hat)  # VbDOB, eq. (33)
+    R = rotation_zyx(euler[0], euler[1], euler[2])
+    for i in range(3):
+        a = 0.0  # (R f)_i summed as matvec sums it (the same rounding)
+        for j in range(3):
+            a += R[i, j] * f_body[j]
+        dob_in[i] = (a - g if i == 2 else a) - mu_applied[i]
+    filter_step(abdob_M, abdob_x, dob_in[0:3], f_hat)  # AbDOB, eq. (26)
+    for i in range(3):
+        dob_in[i], dob_in[3 + i] = omega_body[i], ang_acc_applied[i]
+    filter_step(vbdob_M, vbdob_x, dob_in, tau_hat)  # VbDOB, eq. (33)
 
-    zero, mu = np.zeros(3), np.empty(3)
     u1, phi_d, theta_d = position_law(pos, vel, setpoint, zero, zero, f_hat, position_c, mu)
     desired = np.empty((3, 2))
-    command_filter_step(np.array([phi_d, theta_d]), cf_coeffs, cf_state, cf_initialise, desired)
+    angles_d[0], angles_d[1] = phi_d, theta_d
+    command_filter_step(angles_d, cf_coeffs, cf_state, cf_initialise, desired)
     u_demand[0] = u1
     attitude_law(euler, omega_body, desired, tau_hat, attitude_c, euler_d, u_demand[1:])
     saturated = mix(u_demand, mix_A, mix_A_inv, w2_min, w2_max, omega_cmd, u_achieved)
@@ -153,5 +162,6 @@ def core_step(
     mu_applied[2] += g
     mu_applied *= thrust_ratio
     mu_applied[2] -= g
-    assign(ang_acc_applied, u_achieved[1:] / inertia)
+    for i in range(3):
+        ang_acc_applied[i] = u_achieved[1 + i] / inertia[i]
     return saturated

@@ -26,7 +26,7 @@ from scipy import signal
 from scipy.linalg import block_diag
 from scipy.optimize import least_squares
 
-from mavdob._jit import assign, jit, matvec
+from mavdob._jit import jit
 
 BAND_RATIO_MIN = 1.02  # narrower bands than this have almost no gain: (rho^2-1)/(rho^2+1) < 0.02
 BAND_RATIO_MAX = 4.0
@@ -168,10 +168,21 @@ def high_frequency_gain(q: StateSpace) -> float:
 @jit
 def filter_step(M: np.ndarray, x: np.ndarray, u: np.ndarray, y: np.ndarray) -> None:
     """One sample of x[k+1] = Ad x[k] + Bd u[k], y[k] = Cd x[k] + Dd u[k] as one product:
-    (y[k], x[k+1]) = M (x[k], u[k]) with M = [[Cd, Dd], [Ad, Bd]].  Writes y, updates x in place."""
-    z = matvec(M, np.concatenate((x, u)))
-    assign(y, z[: y.size])
-    assign(x, z[y.size :])
+    (y[k], x[k+1]) = M (x[k], u[k]) with M = [[Cd, Dd], [Ad, Bd]].  Writes y, updates x in place.
+
+    The product is ``matvec``'s loop (column by column, the same rounding) over the columns of x
+    then of u, without building (x, u): this runs twice every sample."""
+    z = np.zeros(M.shape[0])
+    n = x.size
+    for j in range(M.shape[1]):
+        vj = x[j] if j < n else u[j - n]
+        for i in range(M.shape[0]):
+            z[i] += M[i, j] * vj
+    ny = y.size
+    for i in range(ny):
+        y[i] = z[i]
+    for i in range(n):
+        x[i] = z[ny + i]
 
 
 @dataclass

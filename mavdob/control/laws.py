@@ -22,7 +22,7 @@ import math
 import numpy as np
 from scipy import signal
 
-from mavdob._jit import assign, jit
+from mavdob._jit import jit
 from mavdob.frames import wrap_pi
 from mavdob.params import ControllerParams
 
@@ -32,12 +32,17 @@ def euler_rates(euler_rad: np.ndarray, omega_body_rad_s: np.ndarray) -> np.ndarr
     """Eq. (11): Euler-angle rates (phi_dot, theta_dot, psi_dot) from body rates (p, q, r).
 
     (ERRATA.md: eq. (12) prints the relation the wrong way round.)"""
-    phi, theta = euler_rad[0], euler_rad[1]
-    p, q, r = omega_body_rad_s[0], omega_body_rad_s[1], omega_body_rad_s[2]
+    return np.array(euler_rates_of(euler_rad[0], euler_rad[1], omega_body_rad_s[0], omega_body_rad_s[1],
+                                   omega_body_rad_s[2]))
+
+
+@jit
+def euler_rates_of(phi: float, theta: float, p: float, q: float, r: float) -> tuple[float, float, float]:
+    """``euler_rates`` as a tuple of floats (no array: the attitude law calls it every sample)."""
     sf, cf = math.sin(phi), math.cos(phi)
     ct = math.cos(theta)
     tt = math.tan(theta)
-    return np.array([p + sf * tt * q + cf * tt * r, cf * q - sf * r, (sf * q + cf * r) / ct])
+    return p + sf * tt * q + cf * tt * r, cf * q - sf * r, (sf * q + cf * r) / ct
 
 
 @jit
@@ -86,9 +91,9 @@ class CommandFilter:
 def position_law(pos_m, vel_m_s, pos_d_m, vel_d_m_s, acc_d_m_s2, f_hat_m_s2, c, mu) -> tuple[float, float, float]:
     """Eq. (28)-(32) with the bounds of the module docstring.  Writes mu [m/s^2] (after bounds),
     returns (U1 [N], phi_d, theta_d [rad]).  c: PositionController.constants."""
-    kp, kd = c[0:3], c[3:6]
     m, g, mu_zg_min, mu_zg_max, lim, psi = c[6], c[7], c[8], c[9], c[10], c[11]
-    assign(mu, acc_d_m_s2 + kd * (vel_d_m_s - vel_m_s) + kp * (pos_d_m - pos_m) - f_hat_m_s2)
+    for i in range(3):  # kp = c[0:3], kd = c[3:6]; numpy's order of evaluation, without temporaries
+        mu[i] = acc_d_m_s2[i] + c[3 + i] * (vel_d_m_s[i] - vel_m_s[i]) + c[i] * (pos_d_m[i] - pos_m[i]) - f_hat_m_s2[i]
     mu[2] = min(max(mu[2] + g, mu_zg_min), mu_zg_max) - g
     u1 = m * math.sqrt(mu[0] ** 2 + mu[1] ** 2 + (mu[2] + g) ** 2)
     cp, sp = math.cos(psi), math.sin(psi)
@@ -131,12 +136,14 @@ def attitude_law(euler_rad, omega_body_rad_s, desired, tau_hat_rad_s2, c, euler_
     desired angles to euler_d and (U2, U3, U4) [N m] to u."""
     kp, kd, inertia, psi_d = c[0:3], c[3:6], c[6:9], c[9]
     euler_d[0], euler_d[1], euler_d[2] = desired[0, 0], desired[0, 1], psi_d
-    rates_d = np.array([desired[1, 0], desired[1, 1], 0.0])
-    accs_d = np.array([desired[2, 0], desired[2, 1], 0.0])
-    e = euler_d - euler_rad
-    e[2] = wrap_pi(e[2])
-    e_dot = rates_d - euler_rates(euler_rad, omega_body_rad_s)
-    assign(u, inertia * (accs_d + kd * e_dot + kp * e - tau_hat_rad_s2))
+    rates = euler_rates_of(euler_rad[0], euler_rad[1], omega_body_rad_s[0], omega_body_rad_s[1], omega_body_rad_s[2])
+    for i in range(3):  # per axis, in numpy's order of evaluation, without temporaries
+        rate_d, acc_d = (desired[1, i], desired[2, i]) if i < 2 else (0.0, 0.0)
+        e = euler_d[i] - euler_rad[i]
+        if i == 2:
+            e = wrap_pi(e)
+        e_dot = rate_d - rates[i]
+        u[i] = inertia[i] * (acc_d + kd[i] * e_dot + kp[i] * e - tau_hat_rad_s2[i])
 
 
 class AttitudeController:

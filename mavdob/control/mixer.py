@@ -14,9 +14,11 @@ Every w_i^2 is affine in U1 and in each scale factor, so each step is solved exa
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from mavdob._jit import assign, jit, matvec
+from mavdob._jit import jit, matvec
 from mavdob.airframe import allocation_matrix
 from mavdob.params import VehicleParams
 from mavdob.signals import RotorCommand
@@ -43,7 +45,9 @@ def mix(u: np.ndarray, A: np.ndarray, A_inv: np.ndarray, lo: float, hi: float, o
     eq. (10); returns True when the demand had to be cut."""
     cols = A_inv
     w2 = matvec(cols, u)
-    saturated = bool(np.any(w2 < lo) or np.any(w2 > hi))
+    saturated = False
+    for i in range(w2.size):
+        saturated = saturated or w2[i] < lo or w2[i] > hi
     if saturated:
         c0 = cols[0, 0]  # every rotor carries U1/(4b): the first column of A^-1 is uniform
         d_rp = cols[:, 1] * u[1] + cols[:, 2] * u[2]
@@ -54,8 +58,13 @@ def mix(u: np.ndarray, A: np.ndarray, A_inv: np.ndarray, lo: float, hi: float, o
         w2_rp = c0 * u1 + d_rp
         d_y = cols[:, 3] * u[3]
         w2 = np.minimum(np.maximum(w2_rp + _largest_scale(w2_rp, d_y, lo, hi) * d_y, lo), hi)
-    assign(omega, np.sign(w2) * np.sqrt(np.abs(w2)))
-    assign(u_achieved, matvec(A, w2))
+    for i in range(w2.size):
+        omega[i] = np.sign(w2[i]) * math.sqrt(abs(w2[i]))
+    for i in range(A.shape[0]):  # A @ w2, summed in matvec's order
+        acc = 0.0
+        for j in range(w2.size):
+            acc += A[i, j] * w2[j]
+        u_achieved[i] = acc
     return saturated
 
 
