@@ -10,7 +10,8 @@ Not a test: a script that prints a table (and optionally writes JSON).
 What it measures, on one core (the process pins itself to one CPU when the OS allows it):
 
 1. whole run: ``mavdob.studies.experiment.run_inprocess`` per observer, wall time and the ratio of
-   simulated time to wall time ("x real time");
+   simulated time to wall time ("x real time"); 1b. the same with ``run_compiled`` (the compiled
+   loop of studies/batch.py, what ``mavdob table2`` runs);
 2. per control step: the same loop instrumented with ``time.perf_counter`` around
    ``Simulator.step`` (plant: RK4 over one control period), ``Simulator.measure`` (sensors) and
    ``ControllerCore.update`` (observers + controller + mixer); what run_inprocess spends besides
@@ -47,7 +48,7 @@ import numpy as np  # noqa: E402
 
 from mavdob.config import OBSERVER_NAMES, load_scenario  # noqa: E402
 from mavdob.control.core import ControllerCore  # noqa: E402
-from mavdob.studies.experiment import DIVERGED_ANGLE_RAD, DIVERGED_POSITION_M, run_inprocess  # noqa: E402
+from mavdob.studies.experiment import DIVERGED_ANGLE_RAD, DIVERGED_POSITION_M, run_compiled, run_inprocess  # noqa: E402
 from sim_bridge.simulator import Simulator  # noqa: E402
 
 TARGET_REAL_TIME = 50.0  # x real time at the scenario's rate
@@ -73,11 +74,12 @@ def stats_us(samples_s: np.ndarray) -> dict:
 # --- ours ---------------------------------------------------------------------------------------
 
 
-def bench_whole(scenario, observer: str) -> dict:
-    """One run_inprocess, as the Table II command runs it (construction included)."""
+def bench_whole(scenario, observer: str, runner=run_inprocess) -> dict:
+    """One run (run_inprocess: Python per step; run_compiled: the compiled loop, as Table II runs it),
+    construction included."""
     gc.collect()
     t0 = time.perf_counter()
-    r = run_inprocess(scenario, observer)
+    r = runner(scenario, observer)
     wall = time.perf_counter() - t0
     steps = r.t_s.size
     sim_s = steps * scenario.dt_s
@@ -258,6 +260,13 @@ def report(res: dict) -> str:
         rows.append([obs, w["steps"], f"{w['wall_s']:.2f}", f"{w['x_real_time']:.2f}x", f"{w['us_per_step']:.1f}",
                      versus_target(w["us_per_step"], dt), note])
     out.append(table(rows, ["observer", "steps", "wall s", "real time", "us/step", "vs target", ""]))
+    out += ["", "1b. whole run in the compiled loop (experiment.run_compiled, what mavdob table2 runs)"]
+    rows = []
+    for obs, r in res["observers"].items():
+        w = r["compiled"]
+        rows.append([obs, w["steps"], f"{w['wall_s']:.3f}", f"{w['x_real_time']:.0f}x", f"{w['us_per_step']:.2f}",
+                     f"{r['whole']['us_per_step'] / w['us_per_step']:.1f}x"])
+    out.append(table(rows, ["observer", "steps", "wall s", "real time", "us/step", "faster than 1."]))
     out += ["", "2. per control step, us (mean / median / p99); 'rest' = whole-run us/step - the three means"]
     rows = []
     for obs, r in res["observers"].items():
@@ -332,11 +341,13 @@ def main(argv=None) -> int:
         "observers": {},
     }
     run_inprocess(dataclasses.replace(scenario, duration_s=0.05), args.observers[0])  # warm imports and caches
+    run_compiled(dataclasses.replace(scenario, duration_s=0.05), args.observers[0])
     for obs in args.observers:
         print(f"... {obs}: whole run", file=sys.stderr, flush=True)
         whole = bench_whole(scenario, obs)
         print(f"... {obs}: per-step breakdown", file=sys.stderr, flush=True)
-        res["observers"][obs] = {"whole": whole, "breakdown": bench_breakdown(scenario, obs)}
+        res["observers"][obs] = {"whole": whole, "breakdown": bench_breakdown(scenario, obs),
+                                 "compiled": bench_whole(scenario, obs, run_compiled)}
     if not args.no_rotorpy:
         print("... RotorPy", file=sys.stderr, flush=True)
         res["rotorpy"] = bench_rotorpy(scenario.duration_s, scenario.dt_s, args.rotorpy_params)
