@@ -98,14 +98,30 @@ def is_compiled(fn) -> bool:
     return hasattr(fn, "py_func")
 
 
+_PRELOAD = [True]
+
+
 def preload(kernel, *args) -> None:
     """Call ``kernel`` once on throwaway arguments, so that it is loaded (or compiled) now.
 
     The first call of a kernel in a process reads it from the cache, and the first of all starts
     numba: about 0.2 s together, which a real-time loop must not pay at its first samples (the
-    MAVLink simulator's clock runs on while the controller waits).  Nothing to do without numba."""
-    if is_compiled(kernel):
+    MAVLink simulator's clock runs on while the controller waits).  Nothing to do without numba,
+    or inside ``without_preload``."""
+    if _PRELOAD[-1] and is_compiled(kernel):
         kernel(*args)
+
+
+@contextlib.contextmanager
+def without_preload():
+    """Objects built inside do not preload their kernels: for the compiled loop (studies/batch.py),
+    which never calls them from Python (its own kernel holds their code), and would pay about
+    15 ms a kernel to load each from the cache for nothing."""
+    _PRELOAD.append(False)
+    try:
+        yield
+    finally:
+        _PRELOAD.pop()
 
 
 @jit

@@ -192,3 +192,18 @@ def test_a_kernel_outside_the_listed_files_is_refused():
 
     with pytest.raises(RuntimeError, match="KERNEL_SOURCES"):
         jit(stray)
+
+
+def test_without_preload_builds_the_same_objects_without_calling_kernels(monkeypatch):
+    from mavdob import _jit
+
+    calls = []
+    monkeypatch.setattr(_jit, "is_compiled", lambda kernel: calls.append(kernel) or False)
+    sc = load_scenario("paper")
+    with _jit.without_preload():
+        quiet = core.ControllerCore.from_scenario(sc, "proposed")
+    assert calls == []
+    loud = core.ControllerCore.from_scenario(sc, "proposed")
+    assert core.core_step in calls  # outside, the core preloads its kernel as before
+    for a, b in zip(quiet._kernel_args, loud._kernel_args, strict=True):
+        assert np.array_equal(a, b) if isinstance(a, np.ndarray) else a == b

@@ -29,7 +29,7 @@ import math
 
 import numpy as np
 
-from mavdob._jit import assign, jit
+from mavdob._jit import assign, jit, without_preload
 from mavdob.control.core import ControllerCore, core_step
 from mavdob.config import Scenario
 from sim_bridge.model import N_STATE
@@ -147,8 +147,9 @@ class Vehicle:
     def __init__(self, scenario: Scenario, observer: str, rng: np.random.Generator | None = None,
                  noise: np.ndarray | None = None):
         self.scenario, self.observer = scenario, observer
-        self.sim = Simulator(scenario, rng if rng is not None else np.random.default_rng(0))
-        self.core = ControllerCore.from_scenario(scenario, observer)
+        with without_preload():  # their kernels run inside fly, not from Python
+            self.sim = Simulator(scenario, rng if rng is not None else np.random.default_rng(0))
+            self.core = ControllerCore.from_scenario(scenario, observer)
         self.noise = noise if noise is not None else draw_noise(self.sim.sensors.rng, scenario.steps)
         self.sim_args = sim_tuple(self.sim)
         self.state = self.sim.state.copy()
