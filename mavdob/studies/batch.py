@@ -18,6 +18,16 @@ One vehicle is described by three things (``vehicle``):
     Generator in the same order as ``Simulator.measure`` draws them (one row of 15 per sample:
     ``rng.standard_normal((n, 15))`` is the same stream as n draws of 15).
 
+How a new observer plugs in: nothing changes here or in sweep.py.  Name it in
+config.OBSERVER_NAMES and build its filters in ControllerCore as the others are (each DOB one
+``DiscreteFilter``: M a column-major 2-D float64 array, x a 1-D float64 array, as
+``observers.filter_arrays`` returns them).  ``fly_batch`` takes vehicles of every observer in one
+typed list, so the tuples must have the same numba types: the same kinds of arrays (number of
+dimensions, layout) in the same places, whatever their sizes.  (Checked with the "type2" and
+"internal-model" observers of a parallel branch: their compiled runs equal run_inprocess bit for
+bit, and a batch of all six observers flies.)  If core_step gains an argument, add it to
+``_kernel_args`` at the same place: the loop passes the tuple on unchanged.
+
 The loop can stop and resume (steps ``k0`` to ``k1``): every state lives in arrays.  It records the
 time series (for Table II and its figures) or only the sums that the Table II metrics need
 (``METRIC_*``), so a sweep keeps no series.
