@@ -132,7 +132,8 @@ def fly_batch(sims, states, omegas, cores, noises, noise_index, setpoints, k0, k
     results; noises (S, n, 15) with noise_index[b] the row of vehicle b (vehicles flying the same
     sample with different observers share one draw)."""
     # Nothing recorded: zero-row series
-    r16, r3, r6, r4, rsat = np.empty((0, N_STATE)), np.empty((0, 3)), np.empty((0, 6)), np.empty((0, 4)), np.empty(0, dtype=np.bool_)
+    r16, r3, r6, r4 = np.empty((0, N_STATE)), np.empty((0, 3)), np.empty((0, 6)), np.empty((0, 4))
+    rsat = np.empty(0, dtype=np.bool_)
     for b in range(len(cores)):
         if codes[b] != FLYING:
             continue
