@@ -7,6 +7,8 @@
 
 Parts (each printed as it finishes, all in one run so that the figures share the machine's load):
 
+0. kernels: CPU time per call of the loop's three kernels (sensors, plant, core), each called
+   40,000 times in a row from a compiled loop.
 1. table2: ``mavdob table2 --observers proposed`` (the paper's 40 s at 1 kHz) as a user runs it,
    in a fresh interpreter pinned to one core, against a fresh interpreter that only imports what
    that command imports; the difference is what the run costs beyond interpreter + imports
@@ -170,6 +172,61 @@ def bench_sweep(duration_s: float, samples: int, workers: int) -> dict:
     return out
 
 
+def bench_kernels(reps: int = 5) -> dict:
+    """CPU us per call of the loop's three kernels, each called 40,000 times from a compiled loop
+    (no Python between calls), best of ``reps``; paper scenario, proposed observer."""
+    import numba
+
+    from mavdob.config import load_scenario
+    from mavdob.control.core import core_step
+    from mavdob.studies import batch
+    from sim_bridge.simulator import advance, sample
+
+    @numba.njit
+    def sensors(n, sim, state, omega, noise):
+        dt_s, h_s, substeps, w_lo, w_hi, c, alloc, spin, waves, gains, std, accel_bias, gyro_bias, g = sim
+        d, values = np.empty(6), np.empty(15)
+        for k in range(n):
+            sample(state, omega, k * dt_s, c, alloc, spin, waves, gains, noise[k], std, accel_bias, gyro_bias, g, d,
+                   values)
+        return values
+
+    @numba.njit
+    def plant(n, sim, state, omega, noise):
+        dt_s, h_s, substeps, w_lo, w_hi, c, alloc, spin, waves, gains, std, accel_bias, gyro_bias, g = sim
+        out, held = np.empty(16), np.empty(4)
+        for k in range(n):
+            advance(state, omega, k * dt_s, h_s, substeps, w_lo, w_hi, c, alloc, spin, waves, gains, held, out)
+        return out
+
+    @numba.njit
+    def controller(n, values, core):
+        f_hat, tau_hat, euler_d = np.empty(3), np.empty(3), np.empty(3)
+        u_demand, omega_cmd, u_achieved = np.empty(4), np.empty(4), np.empty(4)
+        for k in range(n):
+            core_step(values[0:3], values[3:6], values[6:9], values[9:12], values[12:15], *core, k == 0,
+                      f_hat, tau_hat, euler_d, u_demand, omega_cmd, u_achieved)
+        return f_hat
+
+    sc = load_scenario("paper")
+    v = batch.Vehicle(sc, "proposed", np.random.default_rng(1))
+    n = sc.steps
+    values = sensors(1, v.sim_args, v.state, v.omega_held, v.noise)
+    out = {}
+    for name, f, args in (("sensors (simulator.sample)", sensors, (n, v.sim_args, v.state, v.omega_held, v.noise)),
+                          ("plant (simulator.advance, RK4)", plant, (n, v.sim_args, v.state, v.omega_held, v.noise)),
+                          ("core (core.core_step)", controller, (values.copy(), v.core._kernel_args))):
+        args = args if f is not controller else (n, *args)
+        f(*args)  # compiled now
+        best = math.inf
+        for _ in range(reps):
+            t0 = time.process_time()
+            f(*args)
+            best = min(best, time.process_time() - t0)
+        out[name] = 1e6 * best / n
+    return out
+
+
 def bench_rotorpy(duration_s: float, dt_s: float, vehicles: int) -> dict:
     out = {}
     try:
@@ -260,7 +317,7 @@ def bench_memory(samples: int, duration_s: float, workers: int) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--parts", default="table2,sweep,rotorpy,memory")
+    ap.add_argument("--parts", default="kernels,table2,sweep,rotorpy,memory")
     ap.add_argument("--reps", type=int, default=5, help="table2: alternated runs (default 5)")
     ap.add_argument("--sweep-duration", type=float, default=4.0, help="s per flight (default 4)")
     ap.add_argument("--sweep-samples", type=int, default=16, help="samples, each flown by 4 observers (default 16)")
@@ -279,6 +336,10 @@ def main(argv=None) -> int:
               f"({r['imports_wall_s']:.2f} s); beyond imports {r['beyond_imports_cpu_s']:.3f} s "
               f"({r['beyond_imports_wall_s']:.3f} s); target {TARGET_TABLE2_S} s: {'met' if r['met'] else 'NOT met'}")
         print("   inside: " + ", ".join(f"{k} {v:.3f}" for k, v in r["inside"].items()), flush=True)
+    if "kernels" in parts:
+        r = res["kernels"] = bench_kernels()
+        print("0. kernels, CPU us per call inside a compiled loop (paper, proposed): "
+              + ", ".join(f"{k} {u:.2f}" for k, u in r.items()), flush=True)
     if "sweep" in parts:
         r = res["sweep"] = bench_sweep(args.sweep_duration, args.sweep_samples, args.workers)
         print(f"2. sweep: {r['samples']} samples x {r['observers']} observers x {r['duration_s']:g} s at 1 kHz (RK4), "
