@@ -166,3 +166,21 @@ def test_the_fast_scenario_build_equals_the_checked_one(spec):
         values, _ = spec.sample(i)
         assert spec.scenario(values) == spec.checked_scenario(values)
     assert spec.scenario(values).uncertainty.mass_factor == values["uncertainty.mass_factor"]
+
+
+def test_an_unreachable_scheduler_is_a_clear_error(tmp_path):
+    import socket
+
+    with socket.socket() as s:  # a loopback port with nothing listening
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    spec = tmp_path / "spec.toml"
+    spec.write_text(SPEC.replace("samples = 3", "samples = 1"))
+    done = subprocess.run([sys.executable, "-m", "mavdob", "sweep", str(spec), "--scheduler", f"tcp://127.0.0.1:{port}",
+                           "--out", str(tmp_path / "out"), "--no-progress"], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2, done.stderr
+    assert f"no Dask scheduler answered at tcp://127.0.0.1:{port}" in done.stderr
+    assert not (tmp_path / "out").exists()
+    bad = subprocess.run([sys.executable, "-m", "mavdob", "sweep", str(spec), "--scheduler", "10.0.0.1:8786"],
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "tcp://HOST:8786" in bad.stderr

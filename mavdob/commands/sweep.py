@@ -57,7 +57,7 @@ def run(args) -> int:
     for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")
     from mavdob.config import ConfigError
-    from mavdob.studies.sweep import format_summary, load_spec, run_sweep, summarize, write_table
+    from mavdob.studies.sweep import SchedulerUnreachable, format_summary, load_spec, run_sweep, summarize, write_table
 
     try:
         spec = load_spec(args.spec)
@@ -68,7 +68,11 @@ def run(args) -> int:
         print(f"mavdob sweep: --scheduler must be an address such as tcp://HOST:8786, got {args.scheduler!r}",
               file=sys.stderr)
         return 2
-    table = run_sweep(spec, workers=args.workers, scheduler=args.scheduler, progress=not args.no_progress)
+    try:
+        table = run_sweep(spec, workers=args.workers, scheduler=args.scheduler, progress=not args.no_progress)
+    except SchedulerUnreachable as exc:
+        print(f"mavdob sweep: {exc}", file=sys.stderr)
+        return 2
     summary = summarize(spec, table)
     print(format_summary(spec, summary))
     path = write_table(table, args.out, args.format)

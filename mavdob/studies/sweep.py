@@ -54,6 +54,11 @@ ROW_KEYS = ("sample", "grid", "draw")  # then the varied keys, then RESULT_KEYS
 RESULT_KEYS = ("observer", "status", "diverged_at_s", "saturated_fraction", *METRIC_KEYS,
                *(f"{k}_settled" for k in METRIC_KEYS))
 RMS_KEYS = tuple(k for k in METRIC_KEYS if k.startswith("rms_"))
+SCHEDULER_TIMEOUT_S = 10.0  # to connect to a Dask scheduler: a cluster answers in well under a second
+
+
+class SchedulerUnreachable(RuntimeError):
+    """--scheduler names an address where no Dask scheduler answers."""
 
 
 @dataclass(frozen=True)
@@ -328,7 +333,12 @@ def _execute(spec: SweepSpec, work: list[list[int]], workers: int, scheduler: st
     if scheduler:
         from distributed import Client, as_completed
 
-        with Client(scheduler) as client:
+        try:
+            client = Client(scheduler, timeout=SCHEDULER_TIMEOUT_S)
+        except (OSError, TimeoutError) as exc:
+            raise SchedulerUnreachable(f"no Dask scheduler answered at {scheduler} within {SCHEDULER_TIMEOUT_S:g} s"
+                                       f" ({type(exc).__name__}: {exc})") from None
+        with client:
             futures = client.map(run_samples, [spec] * len(work), work, pure=False)
             for fut in as_completed(futures):
                 rows = fut.result()
