@@ -349,11 +349,22 @@ def _execute(spec: SweepSpec, work: list[list[int]], workers: int, scheduler: st
     else:
         from concurrent.futures import ProcessPoolExecutor, as_completed as completed
 
+        _warm_up(spec)  # forked workers inherit the loaded kernels and the bank designs
         with ProcessPoolExecutor(max_workers=workers) as pool:
             futures = [pool.submit(run_samples, spec, indices) for indices in work]
             for fut in completed(futures):
                 rows = fut.result()
                 yield rows[0][0], rows
+
+
+def _warm_up(spec: SweepSpec) -> None:
+    """Fly one step of sample 0 with every observer: the kernels are loaded from the cache and each
+    observer's bank designed (filters._design_bank keeps it) once, here, not in every worker."""
+    values, _ = spec.sample(0)
+    sc = dataclasses.replace(spec.scenario(values), duration_s=spec.scenario(values).dt_s)
+    noise = np.zeros((1, sc.steps, 15))
+    batch.fly_vehicles([batch.Vehicle(sc, obs, noise=noise[0]) for obs in spec.observers], noise,
+                       [0] * len(spec.observers))
 
 
 # --- results -----------------------------------------------------------------------------------
