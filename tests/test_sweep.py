@@ -3,6 +3,7 @@ and the rows do not depend on how the work is spread (one process, two processes
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import subprocess
@@ -95,6 +96,8 @@ def test_the_frequency_factor_moves_the_disturbance_not_the_observer():
 def test_the_rows_do_not_depend_on_the_number_of_processes(local_rows):
     spec, rows = local_rows
     same_rows(sweep.run_sweep(spec, workers=2, progress=False), rows)
+    # nor on how the samples are cut into batches (one per task here, two in the local run)
+    same_rows(sweep.run_sweep(dataclasses.replace(spec, batch_size=1), workers=2, progress=False), rows)
 
 
 def test_the_rows_on_a_dask_cluster_equal_the_local_run(local_rows):
