@@ -252,8 +252,10 @@ def bench_rotorpy(duration_s: float, dt_s: float, vehicles: int) -> dict:
         for _ in range(n):
             state = quad.step(state, control, dt_s)
         wall = time.perf_counter() - t0
-        out["batched"] = {"available": True, "vehicles": vehicles, "steps": n, "wall_s": wall,
-                          "vehicle_steps_per_s": vehicles * n / wall}
+        out["batched"] = {"available": True, "version": __import__("importlib.metadata").metadata.version("rotorpy"),
+                          "torch": torch.__version__, "threads": torch.get_num_threads(), "vehicles": vehicles,
+                          "steps": n, "wall_s": wall, "vehicle_steps_per_s": vehicles * n / wall,
+                          "final_z_spread_m": float(state["x"][:, 2].max() - state["x"][:, 2].min())}
     from bench_inprocess import bench_rotorpy as per_vehicle
 
     one = per_vehicle(duration_s, dt_s, "hummingbird")
@@ -354,7 +356,8 @@ def main(argv=None) -> int:
         r = res["rotorpy"] = bench_rotorpy(args.sweep_duration, 1e-3, vehicles)
         b, nrk = r["batched"], r["numpy_rk4"]
         print("3. RotorPy, same duration and step: batched "
-              + (f"({b['vehicles']} vehicles, torch, RK4) {b['vehicle_steps_per_s']:,.0f} vehicle-steps/s"
+              + (f"({b['vehicles']} vehicles, torch {b['torch']} on {b['threads']} threads, RK4) "
+                 f"{b['vehicle_steps_per_s']:,.0f} vehicle-steps/s"
                  if b["available"] else f"skipped ({b['reason']})")
               + "; numpy Multirotor under fixed RK4 "
               + (f"{nrk['vehicle_steps_per_s']:,.0f} vehicle-steps/s ({nrk['version']})" if nrk.get("available")
