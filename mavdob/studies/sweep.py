@@ -9,6 +9,8 @@ and a ``[vary]`` table of dotted scenario keys:
     duration_s = 10.0                     # optional: the base scenario's duration and settle time
     settle_time_s = 5.0
     samples = 200                         # Monte Carlo draws (per grid point)
+    batch_size = 4                        # optional: samples per task (local process or Dask)
+    map = ["uncertainty.mass_factor", "disturbance.frequency_factor"]  # the stability map's axes
     [vary]
     "uncertainty.mass_factor" = [0.7, 1.3]              # a range: uniform draws in [0.7, 1.3]
     "disturbance.frequency_factor" = { uniform = [0.8, 1.2] }   # the same, spelled out
