@@ -10,7 +10,8 @@ Not a test: a script that prints a table (and optionally writes JSON).
 What it measures, on one core (the process pins itself to one CPU when the OS allows it):
 
 1. whole run: ``mavdob.studies.experiment.run_inprocess`` per observer, wall time and the ratio of
-   simulated time to wall time ("x real time");
+   simulated time to wall time ("x real time"); 1b. the same with ``run_compiled`` (the compiled
+   loop of studies/batch.py, what ``mavdob table2`` runs);
 2. per control step: the same loop instrumented with ``time.perf_counter`` around
    ``Simulator.step`` (plant: RK4 over one control period), ``Simulator.measure`` (sensors) and
    ``ControllerCore.update`` (observers + controller + mixer); what run_inprocess spends besides
@@ -47,7 +48,7 @@ import numpy as np  # noqa: E402
 
 from mavdob.config import OBSERVER_NAMES, load_scenario  # noqa: E402
 from mavdob.control.core import ControllerCore  # noqa: E402
-from mavdob.studies.experiment import DIVERGED_ANGLE_RAD, DIVERGED_POSITION_M, run_inprocess  # noqa: E402
+from mavdob.studies.experiment import DIVERGED_ANGLE_RAD, DIVERGED_POSITION_M, run_compiled, run_inprocess  # noqa: E402
 from sim_bridge.simulator import Simulator  # noqa: E402
 
 from benchlib import table  # noqa: E402  (tools/: the shared report code)
@@ -75,11 +76,12 @@ def stats_us(samples_s: np.ndarray) -> dict:
 # --- ours ---------------------------------------------------------------------------------------
 
 
-def bench_whole(scenario, observer: str) -> dict:
-    """One run_inprocess, as the Table II command runs it (construction included)."""
+def bench_whole(scenario, observer: str, runner=run_inprocess) -> dict:
+    """One run (run_inprocess: Python per step; run_compiled: the compiled loop, as Table II runs it),
+    construction included."""
     gc.collect()
     t0 = time.perf_counter()
-    r = run_inprocess(scenario, observer)
+    r = runner(scenario, observer)
     wall = time.perf_counter() - t0
     steps = r.t_s.size
     sim_s = steps * scenario.dt_s
@@ -252,6 +254,13 @@ def report(res: dict) -> str:
         rows.append([obs, w["steps"], f"{w['wall_s']:.2f}", f"{w['x_real_time']:.2f}x", f"{w['us_per_step']:.1f}",
                      versus_target(w["us_per_step"], dt), note])
     out.append(table(rows, ["observer", "steps", "wall s", "real time", "us/step", "vs target", ""]))
+    out += ["", "1b. whole run in the compiled loop (experiment.run_compiled, what mavdob table2 runs)"]
+    rows = []
+    for obs, r in res["observers"].items():
+        w = r["compiled"]
+        rows.append([obs, w["steps"], f"{w['wall_s']:.3f}", f"{w['x_real_time']:.0f}x", f"{w['us_per_step']:.2f}",
+                     f"{r['whole']['us_per_step'] / w['us_per_step']:.1f}x"])
+    out.append(table(rows, ["observer", "steps", "wall s", "real time", "us/step", "faster than 1."]))
     out += ["", "2. per control step, us (mean / median / p99); 'rest' = whole-run us/step - the three means"]
     rows = []
     for obs, r in res["observers"].items():
@@ -326,11 +335,13 @@ def main(argv=None) -> int:
         "observers": {},
     }
     run_inprocess(dataclasses.replace(scenario, duration_s=0.05), args.observers[0])  # warm imports and caches
+    run_compiled(dataclasses.replace(scenario, duration_s=0.05), args.observers[0])
     for obs in args.observers:
         print(f"... {obs}: whole run", file=sys.stderr, flush=True)
         whole = bench_whole(scenario, obs)
         print(f"... {obs}: per-step breakdown", file=sys.stderr, flush=True)
-        res["observers"][obs] = {"whole": whole, "breakdown": bench_breakdown(scenario, obs)}
+        res["observers"][obs] = {"whole": whole, "breakdown": bench_breakdown(scenario, obs),
+                                 "compiled": bench_whole(scenario, obs, run_compiled)}
     if not args.no_rotorpy:
         print("... RotorPy", file=sys.stderr, flush=True)
         res["rotorpy"] = bench_rotorpy(scenario.duration_s, scenario.dt_s, args.rotorpy_params)
@@ -340,10 +351,15 @@ def main(argv=None) -> int:
         print(f"... profiling {args.profile}", file=sys.stderr, flush=True)
         res["profile"] = {"observer": args.profile, "text": profile_run(scenario, args.profile)}
     print(report(res))
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(res, indent=2))
+    write_json(args.json, res)
     return 0
+
+
+def write_json(path: Path | None, res: dict) -> None:
+    """The benchmark's numbers as JSON at ``path`` (nothing when None)."""
+    if path:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(res, indent=2))
 
 
 if __name__ == "__main__":
