@@ -169,7 +169,8 @@ def run_case(case: Case, *, scenario_arg: str, observer: str, rate_hz: float, du
 # -- reading the counters ----------------------------------------------------------------------
 
 SIM_KEYS = ("status", "rate_hz", "steps", "steps_planned", "replies", "stale_replies", "late_commands",
-            "missed_deadlines", "timeouts", "resends", "disarmed_steps", "wall_time_s", "flight_time_s", "steps_per_s")
+            "missed_deadlines", "late_answers", "late_answer_fraction", "timeouts", "resends", "disarmed_steps",
+            "wall_time_s", "flight_time_s", "steps_per_s")
 FAILSAFE_COUNT_KEYS = ("entries", "entered", "entry_count", "count", "activations", "triggered", "n")
 
 
