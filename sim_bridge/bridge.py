@@ -76,11 +76,11 @@ import numpy as np
 
 from mavdob.link import codec
 from mavdob.config import Scenario
-from mavdob.frames import euler_nwu_to_ned, rotation_zyx
 from mavdob.link.connection import LinkClosed, Receiver, peer_known
 from mavdob.link.guard import DEFAULT_SIMULATOR_ALLOW, REFUSED_COMMAND, SIMULATOR, AllowList, InboundGuard, StatusTicker
 
-from .sensors import isa_pressure_hpa, isa_temperature_c, magnetometer_frd_gauss, pressure_altitude_m
+from .outgoing import MSG_HIL_STATE_QUATERNION, make_streams, sample_messages, set_interval  # noqa: F401 (the id: tests)
+from .flight_record import FlightRecord
 from .simulator import Simulator
 
 SIM_SYSTEM_ID = 1
@@ -88,17 +88,10 @@ SIM_COMPONENT_ID = 200  # the component id PX4's Gazebo bridge sends its HIL mes
 TIME_ORIGIN_USEC = 1
 CLOCKS = ("lockstep", "realtime")
 PROFILES = ("default", "px4")
-ISA_GAS_CONSTANT_J_KG_K = 287.05
 DIVERGED_POSITION_M = 100.0  # as experiment.DIVERGED_POSITION_M: the vehicle has left hover for good
 DIVERGED_ANGLE_RAD = math.pi / 2
 
 D = codec.DIALECT
-MSG_HEARTBEAT = D.MAVLINK_MSG_ID_HEARTBEAT
-MSG_ATTITUDE = D.MAVLINK_MSG_ID_ATTITUDE
-MSG_LOCAL_POSITION_NED = D.MAVLINK_MSG_ID_LOCAL_POSITION_NED
-MSG_HIL_GPS = D.MAVLINK_MSG_ID_HIL_GPS
-MSG_HIL_STATE_QUATERNION = D.MAVLINK_MSG_ID_HIL_STATE_QUATERNION
-MSG_HIL_SENSOR = D.MAVLINK_MSG_ID_HIL_SENSOR
 
 
 class StartTimeout(RuntimeError):
@@ -128,23 +121,6 @@ class BridgeOptions:
     status_every_s: float = 0.0  # wall seconds between status lines (0: none; the CLI's default is 5)
 
 
-class Stream:
-    """A message sent every ``period`` samples, phase-locked to the sim clock (k % period == 0).
-
-    period None = off.  ``default`` is what MAV_CMD_SET_MESSAGE_INTERVAL's interval 0 restores.
-    """
-
-    def __init__(self, name: str, default_period: int | None, enabled: bool = True, available: bool = True):
-        self.name = name
-        self.default = default_period
-        self.period = default_period if enabled else None
-        self.available = available
-        self.sent = 0
-
-    def due(self, k: int) -> bool:
-        return self.available and self.period is not None and k % self.period == 0
-
-
 @dataclass
 class BridgeCounters:
     """What the bridge did, for its --json summary."""
@@ -164,13 +140,6 @@ class BridgeCounters:
     commands: dict = field(default_factory=dict)  # COMMAND_LONG command id -> count
     sent: dict = field(default_factory=dict)
     received: dict = field(default_factory=dict)
-
-
-def period_steps(rate_hz: float | None, dt_us: int) -> int:
-    """Samples between two messages of a stream at ``rate_hz`` (None or above the sample rate: every sample)."""
-    if rate_hz is None or rate_hz <= 0:
-        return 1
-    return max(1, int(round(1e6 / rate_hz / dt_us)))
 
 
 class SimBridge:
@@ -201,16 +170,8 @@ class SimBridge:
         self.vehicle = self.scenario.vehicle
         self.n_steps = self.scenario.steps
         self._setpoint = tuple(float(v) for v in self.scenario.reference.setpoint_m)
-        px4 = options.profile == "px4"
-        self.streams = {
-            MSG_HEARTBEAT: Stream("HEARTBEAT", period_steps(1.0, self.dt_us)),
-            MSG_HIL_GPS: Stream("HIL_GPS", period_steps(options.gps_rate_hz, self.dt_us)),
-            MSG_HIL_STATE_QUATERNION: Stream("HIL_STATE_QUATERNION", 1, enabled=False),
-            MSG_ATTITUDE: Stream("ATTITUDE", period_steps(options.attitude_rate_hz, self.dt_us), available=not px4),
-            MSG_LOCAL_POSITION_NED: Stream(
-                "LOCAL_POSITION_NED", period_steps(options.position_rate_hz, self.dt_us), available=not px4
-            ),
-        }
+        self.streams = make_streams(options.gps_rate_hz, options.attitude_rate_hz, options.position_rate_hz,
+                                    self.dt_us, px4=options.profile == "px4")
         self.counters = BridgeCounters()
         self.stop_requested = False
         self.status = "not started"
@@ -233,9 +194,8 @@ class SimBridge:
         self.receiver = Receiver(conn, self.guard) if conn is not None else None
         self.start_wall: float | None = None
         self.ticker = StatusTicker(options.status_every_s, self.log, self.status_line)
-        self.rows: dict[str, list] = {
-            k: [] for k in ("t_usec", "pos_nwu", "vel_nwu", "euler_nwu", "omega_rotor", "omega_applied", "cmd_t_usec", "armed", "idle")
-        }
+        self.record = FlightRecord()
+        self.rows = self.record.rows  # per-step lists, appended to as the run goes
 
     # -- time ----------------------------------------------------------------------------------
     def time_usec(self, k: int) -> int:
@@ -247,48 +207,10 @@ class SimBridge:
         kind = msg.get_type()
         self.counters.sent[kind] = self.counters.sent.get(kind, 0) + 1
 
-    def _heartbeat(self):
-        # A simulator, not an autopilot: MAV_AUTOPILOT_INVALID, as non-flight-controller components say.
-        return D.MAVLink_heartbeat_message(D.MAV_TYPE_QUADROTOR, D.MAV_AUTOPILOT_INVALID, D.MAV_MODE_FLAG_HIL_ENABLED, 0, D.MAV_STATE_ACTIVE, 3)
-
-    def _sensor_extras(self) -> codec.SensorExtras:
-        """Magnetometer, barometer, temperature, airspeed: noise-free, from the true state."""
-        state = self.sim.state
-        euler = state[6:9]
-        altitude = self.options.home.alt_m + state[2]  # NWU z is up
-        p_hpa = isa_pressure_hpa(altitude)
-        t_c = isa_temperature_c(altitude)
-        rho = p_hpa * 100.0 / (ISA_GAS_CONSTANT_J_KG_K * (t_c + 273.15))
-        u_forward = float((rotation_zyx(*euler).T @ state[3:6])[0])  # body x velocity, still air
-        return codec.SensorExtras(
-            mag_frd_gauss=magnetometer_frd_gauss(euler_nwu_to_ned(euler)),
-            abs_pressure_hpa=p_hpa,
-            diff_pressure_hpa=0.5 * rho * u_forward * u_forward / 100.0,
-            pressure_alt_m=pressure_altitude_m(p_hpa),
-            temperature_c=t_c,
-            fields_updated=codec.HIL_SENSOR_ALL,  # every field is computed afresh each sample
-        )
-
     def sample_messages(self, k: int, m) -> list:
-        """The messages of sample k, in sending order: HIL_SENSOR last."""
-        t = self.time_usec(k)
-        home = self.options.home
-        out = []
-        s = self.streams
-        if s[MSG_HEARTBEAT].due(k):
-            out.append(self._heartbeat())
-        if s[MSG_HIL_GPS].due(k):
-            out.append(codec.encode_hil_gps(t, m.pos_world_m, m.vel_world_m_s, home,
-                                           eph_m=max(self.scenario.noise.position_std_m, 0.01),
-                                           epv_m=max(self.scenario.noise.position_std_m, 0.01)))
-        if s[MSG_HIL_STATE_QUATERNION].due(k):
-            out.append(codec.encode_hil_state_quaternion(t, m, home))
-        if s[MSG_ATTITUDE].due(k):
-            out.append(codec.encode_attitude(t, m))
-        if s[MSG_LOCAL_POSITION_NED].due(k):
-            out.append(codec.encode_local_position_ned(t, m))
-        out.append(codec.encode_hil_sensor(t, m, self._sensor_extras()))
-        return out
+        """The messages of sample k, in sending order: HIL_SENSOR last (``outgoing.sample_messages``)."""
+        return sample_messages(self.streams, k, self.time_usec(k), m, self.sim.state, self.options.home,
+                               self.scenario.noise.position_std_m)
 
     # -- incoming ------------------------------------------------------------------------------
     def _sample_sent(self, time_usec: int) -> bool:
@@ -367,22 +289,7 @@ class SimBridge:
         self._send(D.MAVLink_command_ack_message(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
 
     def _set_interval(self, msg_id: int, interval_us: float) -> int:
-        """MAV_CMD_SET_MESSAGE_INTERVAL: interval µs > 0, 0 = default rate (HIL_STATE_QUATERNION:
-        every sample), -1 = off.  Takes effect from the next sample.  HIL_SENSOR and HEARTBEAT are
-        not adjustable: HIL_SENSOR is the lockstep trigger of every sample."""
-        stream = self.streams.get(msg_id)
-        if msg_id in (MSG_HIL_SENSOR, MSG_HEARTBEAT):
-            return D.MAV_RESULT_DENIED
-        if stream is None or not stream.available:
-            return D.MAV_RESULT_UNSUPPORTED
-        if interval_us < 0:
-            stream.period = None
-        elif interval_us == 0:
-            stream.period = stream.default
-        else:
-            stream.period = max(1, int(round(interval_us / self.dt_us)))
-        self.log(f"{stream.name}: {'off' if stream.period is None else f'every {stream.period} sample(s)'}")
-        return D.MAV_RESULT_ACCEPTED
+        return set_interval(self.streams, msg_id, interval_us, self.dt_us, self.log)
 
     # -- the loop ------------------------------------------------------------------------------
     def _wait_for_peer(self) -> None:
@@ -493,13 +400,7 @@ class SimBridge:
             model.w_min = w_min
 
     def _record(self, k: int) -> None:
-        s = self.sim.state
-        r = self.rows
-        r["t_usec"].append(self.time_usec(k))
-        r["pos_nwu"].append(s[0:3].copy())
-        r["vel_nwu"].append(s[3:6].copy())
-        r["euler_nwu"].append(s[6:9].copy())
-        r["omega_rotor"].append(s[12:16].copy())
+        self.record.add_state(self.time_usec(k), self.sim.state)
 
     def _diverged(self) -> bool:
         # plain float comparisons: this runs every step, and numpy's reductions on 3 elements cost
@@ -583,7 +484,7 @@ class SimBridge:
             self.wall_time_s = end - start
             if self.first_reply_wall is not None:
                 self.flight_time_s = end - self.first_reply_wall
-            self._trim_rows()
+            self.record.trim()
         return code
 
     def diverged_check_and_step(self) -> bool:
@@ -600,12 +501,6 @@ class SimBridge:
             self.rows["omega_applied"].append(self.sim.omega_cmd.copy())
             return True
         return False
-
-    def _trim_rows(self) -> None:
-        """Keep whole rows only (a run stopped between recording and stepping leaves a partial one)."""
-        n = min(len(v) for v in self.rows.values()) if self.rows["t_usec"] else 0
-        for key in self.rows:
-            del self.rows[key][n:]
 
     # -- outputs -------------------------------------------------------------------------------
     def summary(self) -> dict:
@@ -649,24 +544,5 @@ class SimBridge:
         }
 
     def record_arrays(self) -> dict[str, np.ndarray]:
-        """Per step k: t_usec (int64) of the sample, the true state at it (pos_nwu m, vel_nwu m/s,
-        euler_nwu rad, omega_rotor rad/s: paper frames), the rotor command applied over the step
-        (omega_applied rad/s, after the model's clamp), which sample that command answered
-        (cmd_t_usec, -1 = the initial hover command), whether it was armed, and whether the rotors
-        idled instead (idle: no answer newer than hold_time_s)."""
-        r = self.rows
-        n = len(r["t_usec"])
-        return {
-            "t_usec": np.array(r["t_usec"], dtype=np.int64),
-            "pos_nwu": np.array(r["pos_nwu"], dtype=float).reshape(n, 3),
-            "vel_nwu": np.array(r["vel_nwu"], dtype=float).reshape(n, 3),
-            "euler_nwu": np.array(r["euler_nwu"], dtype=float).reshape(n, 3),
-            "omega_rotor": np.array(r["omega_rotor"], dtype=float).reshape(n, 4),
-            "omega_applied": np.array(r["omega_applied"], dtype=float).reshape(n, 4),
-            "cmd_t_usec": np.array(r["cmd_t_usec"], dtype=np.int64),
-            "armed": np.array(r["armed"], dtype=bool),
-            "idle": np.array(r["idle"], dtype=bool),
-            "dt_us": np.array(self.dt_us, dtype=np.int64),
-            "seed": np.array(self.seed, dtype=np.int64),
-            "setpoint_nwu": np.array(self.scenario.reference.setpoint_m, dtype=float),
-        }
+        """The run's record (``flight_record.FlightRecord.arrays``), for --record."""
+        return self.record.arrays(self.dt_us, self.seed, self.scenario.reference.setpoint_m)
