@@ -9,6 +9,11 @@ pitch torque -x_i b w_i^2 and the reaction (yaw) torque -s_i d w_i^2.
 plus (the paper, eq. 10): rotor 1 front, 2 right, 3 back, 4 left; 1 and 3 counter-clockwise, which
 gives U2 = l b (w4^2 - w2^2), U3 = l b (w3^2 - w1^2), U4 = d (-w1^2 + w2^2 - w3^2 + w4^2).
 x (PX4 quad-X motor order): 1 front-right CCW, 2 rear-left CCW, 3 front-left CW, 4 rear-right CW.
+
+Actuator maps (``params.ACTUATOR_MAPS``): the normalised command c of HIL_ACTUATOR_CONTROLS and
+the equivalent rotor speed w (rad/s, thrust b w|w|) convert into each other through the vehicle's
+map, here and nowhere else: the codec (both processes' wire), the mixer's output and the
+simulator's input all call ``control_from_omega`` / ``omega_from_control``.
 """
 
 from __future__ import annotations
@@ -17,7 +22,7 @@ import math
 
 import numpy as np
 
-from mavdob.params import VehicleParams
+from mavdob.params import ActuatorMap, VehicleParams
 
 
 def rotor_layout(frame: str, arm_length_m: float) -> tuple[np.ndarray, np.ndarray]:
@@ -45,3 +50,60 @@ def allocation_matrix(vehicle: VehicleParams) -> np.ndarray:
 def spin_directions(vehicle: VehicleParams) -> np.ndarray:
     """s_i, so that Omega = sum(s_i w_i) is the net rotor speed about body +z (eq. 7-8)."""
     return rotor_layout(vehicle.frame, vehicle.arm_length_m)[1]
+
+
+def _thrust_fraction(c: np.ndarray, am: ActuatorMap) -> np.ndarray:
+    """T / T_max of the thrust-linear and pwm maps, for c in [0, 1]."""
+    if am.map == "thrust-linear":
+        return c
+    e = am.thrust_expo
+    return (1.0 - e) * c + e * c * c
+
+
+def _control_of_fraction(f: np.ndarray, am: ActuatorMap) -> np.ndarray:
+    """Inverse of ``_thrust_fraction`` on [0, 1] (the positive root of e c^2 + (1 - e) c - f = 0)."""
+    e = am.thrust_expo
+    if am.map == "thrust-linear" or e == 0.0:
+        return f
+    return np.minimum((np.sqrt((1.0 - e) ** 2 + 4.0 * e * f) - (1.0 - e)) / (2.0 * e), 1.0)  # 1 + rounding at f = 1
+
+
+def control_from_omega(omega_rad_s, vehicle: VehicleParams) -> np.ndarray:
+    """Equivalent rotor speeds (rad/s) -> commands c through the vehicle's actuator map, the speeds
+    first clipped to [omega_min, omega_max].  c lies in [0, 1], or in [-1, 1] for reversible rotors."""
+    am, w_max = vehicle.actuator, vehicle.omega_max_rad_s
+    w = np.clip(np.asarray(omega_rad_s, dtype=float), vehicle.omega_min_rad_s, w_max)
+    if am.map == "speed-linear":
+        w0 = am.omega_offset_rad_s
+        return (w - w0) / (w_max - w0)
+    return _control_of_fraction((w / w_max) ** 2, am)
+
+
+def control_range(vehicle: VehicleParams) -> tuple[float, float]:
+    """[c_min, 1]: the commands of omega_min and omega_max (c_min = -1 for reversible rotors)."""
+    lo, hi = control_from_omega(np.array([vehicle.omega_min_rad_s, vehicle.omega_max_rad_s]), vehicle)
+    return float(lo), float(hi)
+
+
+def omega_from_control(control, vehicle: VehicleParams) -> np.ndarray:
+    """Commands c -> equivalent rotor speeds (rad/s) through the vehicle's actuator map, c first
+    clipped to ``control_range``: the inverse of ``control_from_omega``."""
+    am, w_max = vehicle.actuator, vehicle.omega_max_rad_s
+    lo, hi = control_range(vehicle)
+    c = np.clip(np.asarray(control, dtype=float), lo, hi)
+    if am.map == "speed-linear":
+        w0 = am.omega_offset_rad_s
+        return w0 + c * (w_max - w0)
+    return w_max * np.sqrt(_thrust_fraction(c, am))
+
+
+def thrust_from_control(control, vehicle: VehicleParams) -> np.ndarray:
+    """Rotor thrust (N) of commands c: b w|w| with w = ``omega_from_control(c)``."""
+    w = omega_from_control(control, vehicle)
+    return vehicle.thrust_factor_b * w * np.abs(w)
+
+
+def control_from_thrust(thrust_n, vehicle: VehicleParams) -> np.ndarray:
+    """Commands c that give rotor thrusts T (N): the inverse of ``thrust_from_control``."""
+    t = np.asarray(thrust_n, dtype=float) / vehicle.thrust_factor_b
+    return control_from_omega(np.sign(t) * np.sqrt(np.abs(t)), vehicle)

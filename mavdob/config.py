@@ -14,7 +14,7 @@ import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from mavdob.params import ControllerParams, Gains, VehicleParams
+from mavdob.params import ACTUATOR_MAPS, ActuatorMap, ControllerParams, Gains, VehicleParams
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 AXES = ("x", "y", "z", "phi", "theta", "psi")
@@ -151,6 +151,18 @@ class ObserverSpec:
 
 
 @dataclass(frozen=True)
+class GroundSpec:
+    """A flat ground plane in the simulator (``sim_bridge/model.py``), off unless a scenario has one.
+
+    ``height_m``: the plane's height in the NWU world.  Contact is inelastic and sticking (see
+    ``params.GROUND_*``): the vehicle cannot sink below the plane, and while the rotors push less
+    than its weight it rests with zero velocity and zero body rates."""
+
+    enabled: bool = False
+    height_m: float = _f(0.0, lo=-1.0e4, hi=1.0e4)
+
+
+@dataclass(frozen=True)
 class Scenario:
     """Everything one run needs: what flies, what disturbs it, what measures it, what controls it."""
 
@@ -168,6 +180,13 @@ class Scenario:
     reference: ReferenceSpec = ReferenceSpec()
     controller: ControllerParams = ControllerParams()
     observers: ObserverSpec = ObserverSpec()
+    ground: GroundSpec = GroundSpec()
+
+    @property
+    def actuator(self) -> ActuatorMap:
+        """The actuator map of the scenario's [actuator] table (kept with the vehicle, so that every
+        codec call that is given the vehicle uses it)."""
+        return self.vehicle.actuator
 
     @property
     def dt_s(self) -> float:
@@ -205,6 +224,9 @@ _EXTRA_LIMITS = {
     ("VehicleParams", "omega_min_rad_s"): _rng(lo=-1.0e5),
     ("VehicleParams", "omega_max_rad_s"): _rng(lo=0.0, lo_open=True),
     ("VehicleParams", "motor_time_constant_s"): _rng(lo=0.0, lo_open=True),
+    ("ActuatorMap", "map"): _rng(choices=ACTUATOR_MAPS),
+    ("ActuatorMap", "omega_offset_rad_s"): _rng(lo=0.0),
+    ("ActuatorMap", "thrust_expo"): _rng(lo=0.0, hi=1.0),
     ("ControllerParams", "command_filter_omega_rad_s"): _rng(lo=0.0, lo_open=True),
     ("ControllerParams", "command_filter_zeta"): _rng(lo=0.0, lo_open=True),
     ("ControllerParams", "max_tilt_rad"): _rng(lo=0.0, lo_open=True, hi=1.5),
@@ -300,16 +322,47 @@ def scenario_from_dict(data: dict, where: str = "<dict>") -> Scenario:
                 for axis in axes:
                     disturbance.setdefault(axis, terms)
         data["disturbance"] = disturbance
+    actuator = data.pop("actuator", None)
     scenario = _build(Scenario, data, "", where)
+    if actuator is not None:
+        # [actuator] is read at the top level and kept in the vehicle (params.VehicleParams.actuator).
+        if not isinstance(actuator, dict):
+            raise ConfigError(f"{where}: 'actuator' must be a table")
+        am = _build(ActuatorMap, actuator, "actuator", where, scenario.vehicle.actuator)
+        scenario = dataclasses.replace(scenario, vehicle=dataclasses.replace(scenario.vehicle, actuator=am))
     v = scenario.vehicle
     if v.omega_min_rad_s >= v.omega_max_rad_s:
         raise ConfigError(f"{where}: 'vehicle.omega_min_rad_s' must be below 'vehicle.omega_max_rad_s'")
+    _check_actuator(v, where)
     c = scenario.controller
     if c.mu_z_plus_g_min_m_s2 >= c.mu_z_plus_g_max_m_s2:
         raise ConfigError(
             f"{where}: 'controller.mu_z_plus_g_min_m_s2' must be below 'controller.mu_z_plus_g_max_m_s2'"
         )
     return scenario
+
+
+def _check_actuator(v: VehicleParams, where: str) -> None:
+    """The actuator map's fields against the rotor range (params.ACTUATOR_MAPS)."""
+    am = v.actuator
+    if am.map == "speed-linear":
+        if am.omega_offset_rad_s > 0.0 and v.omega_min_rad_s < am.omega_offset_rad_s:
+            raise ConfigError(
+                f"{where}: 'vehicle.omega_min_rad_s' must be at least 'actuator.omega_offset_rad_s'"
+                f" ({am.omega_offset_rad_s:g} rad/s: the speed at c = 0), got {v.omega_min_rad_s:g}"
+            )
+        if am.omega_offset_rad_s >= v.omega_max_rad_s:
+            raise ConfigError(f"{where}: 'actuator.omega_offset_rad_s' must be in [0, vehicle.omega_max_rad_s)")
+    else:
+        if am.omega_offset_rad_s != 0.0:
+            raise ConfigError(f"{where}: 'actuator.omega_offset_rad_s' applies to map = 'speed-linear' only")
+        if am.map != "pwm" and am.thrust_expo != 0.0:
+            raise ConfigError(f"{where}: 'actuator.thrust_expo' applies to map = 'pwm' only")
+        if v.omega_min_rad_s < 0.0:
+            raise ConfigError(
+                f"{where}: 'vehicle.omega_min_rad_s' must be >= 0 with actuator map {am.map!r}"
+                " (only 'speed-linear' rotors are reversible)"
+            )
 
 
 def builtin_scenarios() -> list[str]:
@@ -341,7 +394,9 @@ __all__ = [
     "AXES",
     "OBSERVER_NAMES",
     "Axes6",
+    "ActuatorMap",
     "ConfigError",
+    "GroundSpec",
     "ControllerParams",
     "DisturbanceSpec",
     "Gains",

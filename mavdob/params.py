@@ -37,6 +37,29 @@ ISA_SEA_LEVEL_TEMPERATURE_K = 288.15
 ISA_LAPSE_RATE_K_M = 0.0065
 
 
+# Actuator maps: how a normalised command c in HIL_ACTUATOR_CONTROLS becomes rotor thrust.  Every
+# map is written with an equivalent rotor speed w (thrust b w^2, drag d w^2, w_max at c = 1), so
+# the allocation of eq. (10) and the mixer stay the same; only c <-> w differs (airframe.py).
+#   speed-linear: w = w0 + c (w_max - w0), T = b w^2.  w0 = 0 is this project's own convention
+#     (c = w / w_max); w0 > 0 is the armed idle offset of the PX4 Gazebo motor plugin
+#     (PX4-SITL_gazebo-classic gazebo_mavlink_interface: (c + input_offset) * input_scaling
+#     + zero_position_armed, and gazebo_motor_model: thrust = motor_constant * w^2).
+#   thrust-linear: T = T_max c (jMAVSim src/me/drton/jmavsim/Rotor.java: getThrust() = w * fullThrust,
+#     w the control after a first-order lag).
+#   pwm: T / T_max = (1 - e) c + e c^2, the thrust curve that autopilots linearise (ArduPilot
+#     AP_MotorsMulticopter MOT_THST_EXPO, default 0.65; PX4 THR_MDL_FAC, the same quadratic).
+ACTUATOR_MAPS = ("speed-linear", "thrust-linear", "pwm")
+
+
+@dataclass(frozen=True)
+class ActuatorMap:
+    """The peer's c -> thrust convention (see ACTUATOR_MAPS above); the default is ours, c = w / w_max."""
+
+    map: str = "speed-linear"
+    omega_offset_rad_s: float = 0.0  # speed-linear: w at c = 0 (armed idle of the Gazebo plugin)
+    thrust_expo: float = 0.0  # pwm: e of (1 - e) c + e c^2
+
+
 @dataclass(frozen=True)
 class VehicleParams:
     """Rigid body and rotors.  Defaults: Table I of the paper plus the constants above."""
@@ -55,6 +78,7 @@ class VehicleParams:
     omega_max_rad_s: float = UNLIMITED_OMEGA_MAX_RAD_S
     motor_lag: bool = False
     motor_time_constant_s: float = MOTOR_TIME_CONSTANT_S
+    actuator: ActuatorMap = field(default_factory=ActuatorMap)  # scenario table [actuator]
 
     @property
     def inertia_kg_m2(self) -> tuple[float, float, float]:

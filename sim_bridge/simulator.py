@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from mavdob._jit import assign, jit, preload
+from mavdob.airframe import omega_from_control
 from mavdob.config import Scenario
 from mavdob.signals import Measurement
 
@@ -90,6 +91,11 @@ class Simulator:
                self.disturbance.gains, s.rng.standard_normal(15), s.std, s.accel_bias, s.gyro_bias, s.g, d, values)
         self.disturbance.keep(t, d)  # the log asks for D(t) next
         return measurement(t, values)
+
+    def step_controls(self, controls) -> None:
+        """Hold normalised commands c (HIL_ACTUATOR_CONTROLS) for one control period, turned into
+        rotor speeds by this vehicle's actuator map, which may be a peer's convention (airframe.py)."""
+        self.step(omega_from_control(controls, self.scenario.vehicle))
 
     def step(self, omega_cmd_rad_s) -> None:
         """Hold the rotor commands for one control period (the simulator's own disturbance)."""

@@ -10,6 +10,9 @@ take roll and pitch authority with it):
   3. yaw torque U4: scaled towards 0 to fit the margin left (rotor drag gives little yaw
      authority, and yaw matters least for holding position).
 Every w_i^2 is affine in U1 and in each scale factor, so each step is solved exactly.
+
+The rotor speeds are equivalent speeds (thrust b w|w|) whatever the vehicle's actuator map;
+``Mixer.controls`` inverts the map to the commands c that the peer is sent (airframe.py).
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from mavdob._jit import assign, jit, matvec
-from mavdob.airframe import allocation_matrix
+from mavdob.airframe import allocation_matrix, control_from_omega
 from mavdob.params import VehicleParams
 from mavdob.signals import RotorCommand
 
@@ -80,3 +83,8 @@ class Mixer:
         omega, u_achieved = np.empty(4), np.empty(4)
         saturated = mix(np.asarray(u, dtype=float), self.A, self.A_inv, self.w2_min, self.w2_max, omega, u_achieved)
         return RotorCommand(omega_rad_s=omega, u_achieved=u_achieved, saturated=saturated)
+
+    def controls(self, omega_rad_s: np.ndarray) -> np.ndarray:
+        """The commands c (HIL_ACTUATOR_CONTROLS) that give these rotor speeds on a peer with the
+        vehicle's actuator map: the map inverted (``airframe.control_from_omega``)."""
+        return control_from_omega(omega_rad_s, self.vehicle)

@@ -23,7 +23,7 @@ Units on the wire (MAVLink common.xml, and PX4's reading of it in simulator_mavl
                         vx/vy/vz cm/s (NED), xacc/yacc/zacc mG (1 mG = 9.80665e-3 m/s^2)
   HIL_GPS               lat/lon degE7, alt mm (MSL, up), vn/ve/vd cm/s, vel cm/s, cog cdeg,
                         eph/epv in cm (PX4 reads them as cm: ``eph * 1e-2`` m)
-  HIL_ACTUATOR_CONTROLS controls[i] = omega_i / omega_max (see ``omega_to_control``)
+  HIL_ACTUATOR_CONTROLS controls[i] = c_i of the vehicle's actuator map, by default omega_i / omega_max (see ``omega_to_control``)
 
 Geodetic position is flat-earth (equirectangular) about a home point: north = R dlat,
 east = R cos(lat0) dlon, with R = 6 371 000 m (PX4's CONSTANTS_RADIUS_OF_EARTH).  Over the
@@ -39,6 +39,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
+from mavdob import airframe
 from mavdob.frames import (
     euler_from_quaternion,
     euler_ned_to_nwu,
@@ -129,26 +130,26 @@ def _clip_int(value: float, lo: int, hi: int) -> int:
 
 
 def control_range(vehicle: VehicleParams) -> tuple[float, float]:
-    """[c_min, 1] = [omega_min / omega_max, 1]: [-1, 1] for reversible rotors (omega_min = -omega_max,
-    the paper scenario), inside [0, 1] for ordinary ones."""
-    return vehicle.omega_min_rad_s / vehicle.omega_max_rad_s, 1.0
+    """[c_min, 1]: the commands of omega_min and omega_max through the vehicle's actuator map
+    (``airframe.control_range``): [-1, 1] for reversible rotors (the paper scenario), inside [0, 1]
+    for ordinary ones."""
+    return airframe.control_range(vehicle)
 
 
 def omega_to_control(omega_rad_s, vehicle: VehicleParams) -> np.ndarray:
-    """Rotor speeds (rad/s, airframe motor order) -> HIL_ACTUATOR_CONTROLS values.
+    """Rotor speeds (rad/s, airframe motor order) -> HIL_ACTUATOR_CONTROLS values, through the
+    vehicle's actuator map (``airframe.control_from_omega``; by default c = omega / omega_max).
 
-    c = omega / omega_max, clipped to [omega_min / omega_max, 1].  (signals.omega_to_unit_command
-    is the same rule for ordinary rotors, which clips to [0, 1]; this one also carries the
-    negative speeds of reversible rotors, so that the paper's limit-free vehicle can fly over MAVLink.)
+    (signals.omega_to_unit_command is the default map for ordinary rotors, which clips to [0, 1];
+    this one also carries the negative speeds of reversible rotors, so that the paper's
+    limit-free vehicle can fly over MAVLink, and the peers' maps of ``params.ACTUATOR_MAPS``.)
     """
-    lo, hi = control_range(vehicle)
-    return np.clip(np.asarray(omega_rad_s, dtype=float) / vehicle.omega_max_rad_s, lo, hi)
+    return airframe.control_from_omega(omega_rad_s, vehicle)
 
 
 def control_to_omega(control, vehicle: VehicleParams) -> np.ndarray:
-    """Inverse of ``omega_to_control``: omega = clip(c, omega_min / omega_max, 1) * omega_max (rad/s)."""
-    lo, hi = control_range(vehicle)
-    return np.clip(np.asarray(control, dtype=float), lo, hi) * vehicle.omega_max_rad_s
+    """Inverse of ``omega_to_control``: c clipped to ``control_range``, then the actuator map (rad/s)."""
+    return airframe.omega_from_control(control, vehicle)
 
 
 @dataclass
