@@ -154,9 +154,9 @@ class ObserverSpec:
 class GroundSpec:
     """A flat ground plane in the simulator (``sim_bridge/model.py``), off unless a scenario has one.
 
-    ``height_m``: the plane's height in the NWU world.  Contact is inelastic and sticking (see
-    ``params.GROUND_*``): the vehicle cannot sink below the plane, and while the rotors push less
-    than its weight it rests with zero velocity and zero body rates."""
+    ``height_m``: the plane's height in the NWU world.  Contact is inelastic and sticking, as in
+    jMAVSim (see ``sim_bridge/model.py``): the vehicle cannot sink below the plane, and while the
+    rotors push less than its weight it rests with zero velocity and zero body rates."""
 
     enabled: bool = False
     height_m: float = _f(0.0, lo=-1.0e4, hi=1.0e4)

@@ -22,6 +22,17 @@ misprints of ERRATA.md corrected:
   motors:                    w_i follows its command at once, or through a first-order lag.
                              A negative w_i (allowed when omega_min < 0: reversible rotors, the
                              paper's limit-free actuators) gives the thrust b w_i |w_i|.
+  ground (a scenario's [ground], off by default): a plane at Z = h.  Contact is the one of
+                             jMAVSim (src/me/drton/jmavsim/DynamicObject.java, update(): "On ground",
+                             when z >= ground and the velocity would point down, position.z = ground
+                             and acceleration, velocity and rotation rate are set to zero): perfectly
+                             inelastic (restitution 0) and sticking (no sliding, no turning), so a
+                             resting vehicle has zero acceleration and its accelerometer reads +g
+                             up (FRD: -g).  In the derivative the contact holds while the free
+                             vertical acceleration is <= 0 at Z <= h with Zdot <= 0; after each RK4
+                             step a state below the plane or moving into it is put back on it with
+                             zero velocity and body rates.  It lets go once the thrust exceeds the
+                             weight.  The ground does not level a vehicle that lands tilted.
 """
 
 from __future__ import annotations
@@ -32,6 +43,7 @@ import numpy as np
 
 from mavdob._jit import assign, jit
 from mavdob.airframe import allocation_matrix, spin_directions
+from mavdob.config import GroundSpec
 from mavdob.params import VehicleParams
 
 N_STATE = 16
@@ -54,7 +66,8 @@ def generalized_forces(w, alloc, spin) -> tuple[float, float, float, float, floa
 def derivative(x, omega_cmd, d, c, alloc, spin, out) -> None:
     """dx/dt (written to out) for state x, rotor commands and disturbance accelerations d (6).
 
-    c: QuadrotorModel.constants = (m, g, Ixx, Iyy, Izz, JT, 1/T_motor or 0 without motor lag)."""
+    c: QuadrotorModel.constants = (m, g, Ixx, Iyy, Izz, JT, 1/T_motor or 0 without motor lag,
+    1 with a ground or 0, the ground's height Z = h)."""
     m, g, Ixx, Iyy, Izz, JT, k_motor = c[0], c[1], c[2], c[3], c[4], c[5], c[6]
     phi, theta, psi, p, q, r = x[6], x[7], x[8], x[9], x[10], x[11]
     U1, U2, U3, U4, Om = generalized_forces(x[12:16], alloc, spin)
@@ -76,11 +89,30 @@ def derivative(x, omega_cmd, d, c, alloc, spin, out) -> None:
     out[9] = (Iyy - Izz) / Ixx * q * r - JT * q * Om / Ixx + U2 / Ixx + d[3]
     out[10] = (Izz - Ixx) / Iyy * p * r + JT * p * Om / Iyy + U3 / Iyy + d[4]
     out[11] = (Ixx - Iyy) / Izz * p * q + U4 / Izz + d[5]
+    if on_ground(x, out[5], c):
+        out[3:12] = 0.0  # resting contact: the ground carries the rest of the weight, stick friction
     # Motors: a first-order lag, or (k_motor = 0) rotor speeds that are their commands
     if k_motor > 0.0:
         assign(out[12:16], k_motor * (omega_cmd - x[12:16]))
     else:
         out[12:16] = 0.0
+
+
+@jit
+def on_ground(x, z_acc_free, c) -> bool:
+    """Resting contact (see the module docstring): a ground, Z <= h, Zdot <= 0 and a free vertical
+    acceleration that is not upwards."""
+    return c[7] > 0.0 and x[2] <= c[8] and x[5] <= 0.0 and z_acc_free <= 0.0
+
+
+@jit
+def ground_contact(x, c) -> None:
+    """After a step: a state below the ground plane or moving into it is put on it, at rest (restitution 0,
+    sticking)."""
+    if c[7] > 0.0 and x[2] <= c[8] and x[5] <= 0.0:
+        x[2] = c[8]
+        x[3:6] = 0.0
+        x[9:12] = 0.0
 
 
 @jit
@@ -97,6 +129,7 @@ def rk4_step(x, omega_cmd, d0, dm, d1, h_s, c, alloc, spin, out) -> None:
     derivative(x0 + 0.5 * h_s * k2, omega_cmd, dm, c, alloc, spin, k3)
     derivative(x0 + h_s * k3, omega_cmd, d1, c, alloc, spin, k4)
     assign(out, x0 + h_s / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4))
+    ground_contact(out, c)
 
 
 @jit
@@ -109,8 +142,9 @@ def clip(omega_cmd, lo, hi, out) -> None:
 class QuadrotorModel:
     """Right-hand side of eq. (1) and an RK4 step (the kernels above, with this vehicle's constants)."""
 
-    def __init__(self, vehicle: VehicleParams):
+    def __init__(self, vehicle: VehicleParams, ground: GroundSpec = GroundSpec()):
         self.v = vehicle
+        self.ground = ground
         self.alloc = np.ascontiguousarray(allocation_matrix(vehicle), dtype=float)
         self.spin = np.array(spin_directions(vehicle), dtype=float)
         self.w_min, self.w_max = vehicle.omega_min_rad_s, vehicle.omega_max_rad_s  # read at every step
@@ -119,7 +153,8 @@ class QuadrotorModel:
         self.motor_rate = 1.0 / v.motor_time_constant_s
         # The order the kernels read them in.
         self.constants = np.array([v.mass_kg, v.gravity_m_s2, v.ixx_kg_m2, v.iyy_kg_m2, v.izz_kg_m2,
-                                   v.rotor_inertia_jt, self.motor_rate if v.motor_lag else 0.0])
+                                   v.rotor_inertia_jt, self.motor_rate if v.motor_lag else 0.0,
+                                   1.0 if ground.enabled else 0.0, ground.height_m])
 
     def hover_state(self, position_m=(0.0, 0.0, 0.0), euler_rad=(0.0, 0.0, 0.0)) -> np.ndarray:
         """At rest with every rotor at hover speed."""
@@ -127,6 +162,15 @@ class QuadrotorModel:
         s[0:3] = position_m
         s[6:9] = euler_rad
         s[12:16] = self.v.hover_omega_rad_s()
+        return s
+
+    def initial_state(self, position_m, euler_rad) -> np.ndarray:
+        """At rest at a position: hovering (``hover_state``), or on the ground with the rotors at
+        idle (omega_min, or stopped for reversible rotors) when the position is on or below it."""
+        s = self.hover_state(position_m, euler_rad)
+        if self.ground.enabled and s[2] <= self.ground.height_m:
+            s[2] = self.ground.height_m
+            s[12:16] = max(self.v.omega_min_rad_s, 0.0)
         return s
 
     def clip_command(self, omega_cmd_rad_s) -> list[float]:

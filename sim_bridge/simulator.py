@@ -49,14 +49,14 @@ def sample(x, omega_cmd, t_s, c, alloc, spin, waves, gains, normals, std, accel_
 class Simulator:
     def __init__(self, scenario: Scenario, rng: np.random.Generator):
         self.scenario = scenario
-        self.model = QuadrotorModel(scenario.vehicle)
+        self.model = QuadrotorModel(scenario.vehicle, scenario.ground)
         self.disturbance = PeriodicDisturbance(scenario.disturbance, scenario.vehicle)
         self.sensors = SensorModel(scenario.noise, scenario.vehicle.gravity_m_s2, rng)
         self.dt_s = scenario.dt_s
         self.substeps = scenario.physics_substeps
         self.step_count = 0
         ref = scenario.reference
-        self.state = self.model.hover_state(ref.initial_position_m, ref.initial_euler_rad)
+        self.state = self.model.initial_state(ref.initial_position_m, ref.initial_euler_rad)
         self.omega_cmd = self.state[12:16].copy()
         self._preload()
 
