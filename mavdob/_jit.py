@@ -40,6 +40,7 @@ KERNEL_SOURCES = (
     "mavdob/frames.py",
     "mavdob/control/filters.py",
     "mavdob/control/laws.py",
+    "mavdob/control/reference.py",
     "mavdob/control/mixer.py",
     "mavdob/control/core.py",
     "sim_bridge/model.py",

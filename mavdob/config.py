@@ -99,11 +99,23 @@ class UncertaintySpec:
 
 @dataclass(frozen=True)
 class ReferenceSpec:
-    """Hover set point (NWU world, m) and initial state.  The vehicle starts at rest."""
+    """Hover set point (NWU world, m) and initial state.  The vehicle starts at rest.
+
+    ``speed_m_s`` > 0: the reference moves from where the vehicle is to the set point and then
+    through ``waypoints_m`` at that speed limit, accelerating and braking at ``accel_m_s2`` and
+    waiting ``dwell_s`` at each, smoothed at ``smoothing_rad_s`` (``control/reference.py``); 0: the
+    set point is held as a step.
+    ``start_on_ground``: the observers are held until the vehicle is airborne (take-off)."""
 
     setpoint_m: tuple[float, float, float] = (0.0, 0.0, 1.0)
     initial_position_m: tuple[float, float, float] = (0.0, 0.0, 1.0)
     initial_euler_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    speed_m_s: float = _f(0.0, lo=0.0, hi=100.0)
+    accel_m_s2: float = _f(1.0, lo=0.0, lo_open=True, hi=100.0)
+    dwell_s: float = _f(0.0, lo=0.0)
+    smoothing_rad_s: float = _f(2.0, lo=0.0, lo_open=True, hi=1000.0)
+    waypoints_m: tuple[tuple[float, float, float], ...] = ()
+    start_on_ground: bool = False
 
 
 @dataclass(frozen=True)
@@ -229,6 +241,8 @@ _EXTRA_LIMITS = {
     ("ActuatorMap", "thrust_expo"): _rng(lo=0.0, hi=1.0),
     ("ControllerParams", "command_filter_omega_rad_s"): _rng(lo=0.0, lo_open=True),
     ("ControllerParams", "command_filter_zeta"): _rng(lo=0.0, lo_open=True),
+    ("ControllerParams", "command_filter_pole_ratio"): _rng(lo=0.0, lo_open=True, hi=1000.0),
+    ("ControllerParams", "abdob_input"): _rng(choices=("command", "attitude")),
     ("ControllerParams", "max_tilt_rad"): _rng(lo=0.0, lo_open=True, hi=1.5),
     ("ControllerParams", "mu_z_plus_g_min_m_s2"): _rng(lo=0.0, lo_open=True),
 }

@@ -124,7 +124,8 @@ class ControllerParams:
     """Constants of the hierarchical controller that the paper does not give.
 
     ``command_filter_*``: the desired angles of eq. (31)-(32) pass through a critically damped
-    second-order filter whose states supply phi_d, dphi_d/dt and d2phi_d/dt2 for eq. (43)-(44).
+    second-order filter times a first-order pole (laws.CommandFilter) whose states supply phi_d,
+    dphi_d/dt and d2phi_d/dt2 for eq. (43)-(44).
     ERRATA.md: without these derivatives the x-theta and y-phi cascades are unstable with Table I
     gains, since the attitude loops are as slow as the position loops.
     ``mu_z_min/max``: bounds on mu_Z + g (m/s^2), so that eq. (30) cannot lose the sign of the
@@ -135,6 +136,17 @@ class ControllerParams:
     gains: Gains = field(default_factory=Gains)
     command_filter_omega_rad_s: float = 40.0
     command_filter_zeta: float = 1.0
+    # The command filter's third pole as a multiple of its w (laws.CommandFilter: it makes
+    # phi_d'' strictly proper).  Our choice, see the noise and stability notes there.
+    command_filter_pole_ratio: float = 2.0
+    # What the AbDOB of eq. (26) is told was applied.  "command": mu of eq. (28)-(29) as the
+    # paper has it, after the bounds and the tilt clamp, scaled by the thrust the mixer granted; its
+    # estimate then also holds the attitude loop's tracking error, which the position loop corrects
+    # (the paper scenario's x/y errors are 25x smaller so), but its loop closes around the tilt loop,
+    # and steps of metres diverge.  "attitude": the granted thrust along the body axis the vehicle
+    # has at the next sample, F_hat = Q[R (f - (0, 0, U1/m))]: the non-thrust forces alone
+    # (issue 7: 10 m steps fly with every observer).  Our choice per scenario.
+    abdob_input: str = "command"
     mu_z_plus_g_min_m_s2: float = 2.0
     mu_z_plus_g_max_m_s2: float = 30.0
     max_tilt_rad: float = 0.6

@@ -80,7 +80,7 @@ def test_controller_laws(rng):
     cf = c.attitude.command_filter
     for _ in range(20):
         compare(controller.euler_rates, rng.uniform(-1.0, 1.0, 3), rng.normal(size=3))
-        compare(controller.command_filter_step, rng.normal(size=2), cf.coeffs, rng.normal(size=(2, 2)),
+        compare(controller.command_filter_step, rng.normal(size=2), rng.normal(size=2), cf.coeffs, rng.normal(size=(3, 2)),
                 bool(rng.integers(2)), np.empty((3, 2)))
         v = [rng.normal(size=3) for _ in range(6)]
         compare(controller.position_law, *v, c.position.constants, np.empty(3))

@@ -12,12 +12,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mavdob._jit import assign, jit, matvec, preload
-from mavdob.config import ObserverSpec, Scenario
+from mavdob.config import ObserverSpec, ReferenceSpec, Scenario
 from mavdob.control.laws import AttitudeController, PositionController, attitude_law, command_filter_step, position_law
 from mavdob.control.filters import filter_step
 from mavdob.frames import rotation_zyx
 from mavdob.control.mixer import Mixer, mix
 from mavdob.control.observers import AccelerationDOB, VelocityDOB, filter_arrays
+from mavdob.control.reference import reference_arrays, reference_step
 from mavdob.params import ControllerParams, VehicleParams
 from mavdob.signals import Measurement, RotorCommand, interpolate
 
@@ -30,6 +31,7 @@ class CoreTelemetry:
     tau_hat_rad_s2: np.ndarray = field(default_factory=lambda: np.zeros(3))
     euler_d_rad: np.ndarray = field(default_factory=lambda: np.zeros(3))
     u_demand: np.ndarray = field(default_factory=lambda: np.zeros(4))
+    pos_d_m: np.ndarray = field(default_factory=lambda: np.zeros(3))  # the reference flown (NWU)
     saturated: bool = False
 
 
@@ -44,11 +46,14 @@ class ControllerCore:
         observer: str,
         dt_s: float,
         setpoint_m=(0.0, 0.0, 1.0),
+        reference: ReferenceSpec | None = None,
     ):
         self.nominal = nominal
         self.observer = observer
         self.dt_s = dt_s
-        self.setpoint_m = np.array(setpoint_m, dtype=float)
+        self._setpoint_m = np.array(setpoint_m, dtype=float)
+        # The reference's constants and state (control/reference.py): a held set point by default.
+        self.reference_c, self.reference_state = reference_arrays(reference or ReferenceSpec(speed_m_s=0.0), dt_s)
         self.g = nominal.gravity_m_s2
         self.inertia = np.array(nominal.inertia_kg_m2)
         self.abdob = AccelerationDOB(observer, observers, dt_s)
@@ -64,15 +69,33 @@ class ControllerCore:
         # advances in place (so these references stay valid).
         cf = self.attitude.command_filter
         self._kernel_args = (
-            self.g, self.inertia, self.setpoint_m, self.position.constants, self.attitude.constants,
+            self.g, self.inertia, self._setpoint_m, self.reference_c, self.reference_state,
+            self.position.constants, self.attitude.constants,
             *filter_arrays(self.abdob, 3), *filter_arrays(self.vbdob, 6), cf.coeffs, cf.state,
             self.mixer.A, self.mixer.A_inv, self.mixer.w2_min, self.mixer.w2_max,
             self.mu_applied, self.ang_acc_applied,
         )
         # Loaded now, not at the first sample (see _jit.preload); on copies, so the state stays.
         scratch = [a.copy(order="K") if isinstance(a, np.ndarray) else a for a in self._kernel_args]
-        hover = (np.array([0.0, 0.0, self.g]), np.zeros(3), np.zeros(3), self.setpoint_m.copy(), np.zeros(3))
+        hover = (np.array([0.0, 0.0, self.g]), np.zeros(3), np.zeros(3), self._setpoint_m.copy(), np.zeros(3))
         preload(core_step, *hover, *scratch, True, *(np.empty(n) for n in (3, 3, 3, 4, 4, 4)))
+
+    @property
+    def setpoint_m(self) -> np.ndarray:
+        """The set point (NWU, m): the first target of the reference."""
+        return self._setpoint_m
+
+    @setpoint_m.setter
+    def setpoint_m(self, value) -> None:
+        # In place: the compiled core_step holds this array (in _kernel_args), not the attribute.
+        self._setpoint_m[:] = np.asarray(value, dtype=float)
+
+    @property
+    def airborne(self) -> bool:
+        """False while a take-off waits on the ground with the observers held (control/reference.py)."""
+        if self.reference_state[0]:
+            return bool(self.reference_state[9] > 0.0)
+        return not self.reference_c[5] > 0.0
 
     def ride_through(self, previous: Measurement, m: Measurement, lost: int) -> None:
         """Run the core through ``lost`` samples that never arrived between ``previous`` and ``m``.
@@ -101,6 +124,7 @@ class ControllerCore:
             observer,
             scenario.dt_s if dt_s is None else dt_s,
             scenario.reference.setpoint_m,
+            scenario.reference,
         )
 
     def update(self, m: Measurement) -> RotorCommand:
@@ -119,39 +143,53 @@ class ControllerCore:
         t = self.telemetry
         t.f_hat_m_s2, t.tau_hat_rad_s2, t.euler_d_rad = f_hat, tau_hat, euler_d
         t.u_demand, t.saturated = u_demand, saturated
+        t.pos_d_m = self.reference_state[17:20].copy()
         return RotorCommand(omega_rad_s=omega, u_achieved=u_achieved, saturated=saturated)
 
 
 @jit
 def core_step(
     f_body, omega_body, euler, pos, vel,  # the measurement
-    g, inertia, setpoint, position_c, attitude_c, abdob_M, abdob_x, vbdob_M, vbdob_x, cf_coeffs, cf_state,
+    g, inertia, setpoint, ref_c, ref_s, position_c, attitude_c, abdob_M, abdob_x, vbdob_M, vbdob_x, cf_coeffs, cf_state,
     mix_A, mix_A_inv, w2_min, w2_max, mu_applied, ang_acc_applied, cf_initialise,  # the core (see __init__)
     f_hat, tau_hat, euler_d, u_demand, omega_cmd, u_achieved,  # written
 ) -> bool:
     """ControllerCore.update in compiled code: the same observers, laws and mixer that the classes
     call, in one call from Python.  Advances the filters' states and the applied commands in place;
     returns True when the mixer cut the demand."""
-    # Measured world acceleration from the specific force: a = R f + (0, 0, -g).
-    accel_world = matvec(rotation_zyx(euler[0], euler[1], euler[2]), f_body)
-    accel_world[2] -= g
-    filter_step(abdob_M, abdob_x, accel_world - mu_applied, f_hat)  # AbDOB, eq. (26)
-    filter_step(vbdob_M, vbdob_x, np.concatenate((omega_body, ang_acc_applied)), tau_hat)  # VbDOB, eq. (33)
+    R = rotation_zyx(euler[0], euler[1], euler[2])
+    by_attitude = position_c[12] > 0.0  # ControllerParams.abdob_input == "attitude"
+    if by_attitude:  # specific force less the applied thrust per mass (0, 0, U1/m), into the world
+        dob_in = matvec(R, f_body - mu_applied)
+    else:  # measured world acceleration a = R f + (0, 0, -g), less the applied mu
+        dob_in = matvec(R, f_body)
+        dob_in[2] -= g
+        dob_in -= mu_applied
+    pos_d, vel_d, acc_d, mu = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
+    if reference_step(pos, setpoint, ref_c, ref_s, pos_d, vel_d, acc_d):  # airborne: the observers run
+        filter_step(abdob_M, abdob_x, dob_in, f_hat)  # AbDOB, eq. (26)
+        filter_step(vbdob_M, vbdob_x, np.concatenate((omega_body, ang_acc_applied)), tau_hat)  # VbDOB, eq. (33)
+    else:  # on the ground before take-off: held, no integration of the ground's reaction
+        for i in range(3):
+            f_hat[i], tau_hat[i] = 0.0, 0.0
 
-    zero, mu = np.zeros(3), np.empty(3)
-    u1, phi_d, theta_d = position_law(pos, vel, setpoint, zero, zero, f_hat, position_c, mu)
+    u1, phi_d, theta_d = position_law(pos, vel, pos_d, vel_d, acc_d, f_hat, position_c, mu)
     desired = np.empty((3, 2))
-    command_filter_step(np.array([phi_d, theta_d]), cf_coeffs, cf_state, cf_initialise, desired)
+    command_filter_step(np.array([phi_d, theta_d]), euler[0:2], cf_coeffs, cf_state, cf_initialise, desired)
     u_demand[0] = u1
     attitude_law(euler, omega_body, desired, tau_hat, attitude_c, euler_d, u_demand[1:])
     saturated = mix(u_demand, mix_A, mix_A_inv, w2_min, w2_max, omega_cmd, u_achieved)
 
     # What was really applied, for the observers' next sample: the thrust the mixer granted
-    # scales mu's thrust vector; the torques it granted divided by the nominal inertia.
-    thrust_ratio = u_achieved[0] / u1
-    assign(mu_applied, mu)
-    mu_applied[2] += g
-    mu_applied *= thrust_ratio
-    mu_applied[2] -= g
+    # scales the thrust vector of mu (after the bounds: position_law), or, by attitude, acts along
+    # the body axis the vehicle has then; the torques it granted divided by the nominal inertia.
+    if by_attitude:
+        mu_applied[0], mu_applied[1], mu_applied[2] = 0.0, 0.0, u_achieved[0] / position_c[6]
+    else:
+        thrust_ratio = u_achieved[0] / u1
+        assign(mu_applied, mu)
+        mu_applied[2] += g
+        mu_applied *= thrust_ratio
+        mu_applied[2] -= g
     assign(ang_acc_applied, u_achieved[1:] / inertia)
     return saturated

@@ -55,6 +55,7 @@ class RunResult:
     estimate: np.ndarray  # (N, 6) F_hat, tau_hat
     omega_rad_s: np.ndarray  # (N, 4) rotor commands
     saturated: np.ndarray  # (N,) bool
+    u_n: np.ndarray | None = None  # (N, 4) (U1 [N], U2..U4 [N m]) the rotor commands give, eq. (10)
     diverged_at_s: float | None = None
     notes: list[str] = field(default_factory=list)
 
@@ -93,6 +94,7 @@ def run_inprocess(scenario: Scenario, observer: str, seed: int | None = None) ->
     # One row per sample; the errors are computed from the states after the run.
     states, euler_d, dist = np.zeros((n, 16)), np.zeros((n, 3)), np.zeros((n, 6))
     est, omega, sat = np.zeros((n, 6)), np.zeros((n, 4)), np.zeros(n, dtype=bool)
+    u, pos_d = np.zeros((n, 4)), np.zeros((n, 3))
     setpoint = tuple(float(c) for c in scenario.reference.setpoint_m)
     diverged = None
     k = 0
@@ -103,7 +105,7 @@ def run_inprocess(scenario: Scenario, observer: str, seed: int | None = None) ->
         state = sim.state
         states[k], euler_d[k], dist[k] = state, tel.euler_d_rad, sim.disturbance(t)
         est[k, 0:3], est[k, 3:6] = tel.f_hat_m_s2, tel.tau_hat_rad_s2
-        omega[k], sat[k] = cmd.omega_rad_s, cmd.saturated
+        omega[k], sat[k], u[k], pos_d[k] = cmd.omega_rad_s, cmd.saturated, cmd.u_achieved, tel.pos_d_m
         if left_hover(setpoint, state):
             diverged = t
             break
@@ -118,7 +120,7 @@ def run_inprocess(scenario: Scenario, observer: str, seed: int | None = None) ->
         observer=observer,
         dt_s=scenario.dt_s,
         t_s=np.arange(m) * scenario.dt_s,
-        error=error_vector(setpoint, states[:m], euler_d[:m]),
+        error=error_vector(pos_d[:m], states[:m], euler_d[:m]),  # against the reference as flown
         position_m=states[:m, 0:3],
         euler_rad=states[:m, 6:9],
         euler_d_rad=euler_d[:m],
@@ -126,6 +128,7 @@ def run_inprocess(scenario: Scenario, observer: str, seed: int | None = None) ->
         estimate=est[:m],
         omega_rad_s=omega[:m],
         saturated=sat[:m],
+        u_n=u[:m],
         diverged_at_s=diverged,
     )
 
@@ -158,9 +161,26 @@ def summarize_errors(t_s, error, saturated, settle_time_s: float, diverged_at_s:
     return out
 
 
+def effort_metrics(omega_rad_s: np.ndarray, u_n: np.ndarray | None) -> dict[str, float]:
+    """Actuator cost over the run: the rotor speed range commanded (rad/s) and the RMS of each of
+    U1 [N], U2..U4 [N m] about zero (the paper's argument for its DOB is noise and actuator cost)."""
+    out = {"omega_min_rad_s": float(omega_rad_s.min()), "omega_max_rad_s": float(omega_rad_s.max())}
+    if u_n is not None:
+        rms = np.sqrt(np.mean(u_n**2, axis=0))
+        out.update(rms_u1_n=float(rms[0]), rms_u2_nm=float(rms[1]), rms_u3_nm=float(rms[2]), rms_u4_nm=float(rms[3]))
+    return out
+
+
+EFFORT_KEYS = ("omega_min_rad_s", "omega_max_rad_s", "rms_u1_n", "rms_u2_nm", "rms_u3_nm", "rms_u4_nm")
+
+
 def summarize(result: RunResult, settle_time_s: float) -> dict:
-    """Table II entries of one in-process run (see ``summarize_errors``)."""
-    return summarize_errors(result.t_s, result.error, result.saturated, settle_time_s, result.diverged_at_s)
+    """Table II entries of one in-process run (see ``summarize_errors``), and the effort columns
+    (``effort_metrics``) beside saturated_fraction."""
+    out = summarize_errors(result.t_s, result.error, result.saturated, settle_time_s, result.diverged_at_s)
+    if result.omega_rad_s.size:
+        out.update(effort_metrics(result.omega_rad_s, result.u_n))
+    return out
 
 
 def table2(scenario: Scenario, observers, runner=run_inprocess) -> dict:
@@ -197,6 +217,9 @@ def format_table2(table: dict, paper: bool = True) -> str:
         row += [_cell(table["observers"][o], key) for o in observers]
         row += [_cell(table["observers"][o], key + "_settled") for o in observers]
         rows.append(row)
+    for key in EFFORT_KEYS + ("saturated_fraction",):
+        cells = [f"{table['observers'][o][key]:.4g}" if key in table["observers"][o] else "-" for o in observers]
+        rows.append([key] + (["", ""] if paper else []) + cells + [""] * len(observers))
     widths = [max(len(r[i]) for r in rows) for i in range(len(head))]
     lines = ["  ".join(c.rjust(w) if j else c.ljust(w) for j, (c, w) in enumerate(zip(r, widths))) for r in rows]
     lines.insert(1, "-" * len(lines[0]))
