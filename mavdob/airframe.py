@@ -25,15 +25,20 @@ import numpy as np
 from mavdob.params import ActuatorMap, VehicleParams
 
 
-def rotor_layout(frame: str, arm_length_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """Rotor positions (4x2, FLU, m) and spin directions (4,) of a frame."""
+def rotor_layout(frame: str, arm_length_m: float, offsets_m=(0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
+    """Rotor positions (4x2, FLU, m) and spin directions (4,) of a frame.
+
+    x: each rotor at (+-a, +-b); a = b = l / sqrt(2) (a square frame), or (a, b) = ``offsets_m``
+    when given (not (0, 0)), for frames that are wider than long such as the 3DR Iris."""
     l = arm_length_m
     if frame == "plus":
         pos = [(l, 0.0), (0.0, -l), (-l, 0.0), (0.0, l)]
         spin = [1.0, -1.0, 1.0, -1.0]
     elif frame == "x":
-        a = l / math.sqrt(2.0)
-        pos = [(a, -a), (-a, a), (a, a), (-a, -a)]
+        a = b = l / math.sqrt(2.0)
+        if tuple(offsets_m) != (0.0, 0.0):
+            a, b = offsets_m
+        pos = [(a, -b), (-a, b), (a, b), (-a, -b)]
         spin = [1.0, 1.0, -1.0, -1.0]
     else:
         raise ValueError(f"unknown frame {frame!r} (allowed: 'plus', 'x')")
@@ -42,14 +47,14 @@ def rotor_layout(frame: str, arm_length_m: float) -> tuple[np.ndarray, np.ndarra
 
 def allocation_matrix(vehicle: VehicleParams) -> np.ndarray:
     """4x4 matrix A with (U1, U2, U3, U4) = A @ w^2, eq. (10) for the plus frame."""
-    pos, spin = rotor_layout(vehicle.frame, vehicle.arm_length_m)
+    pos, spin = rotor_layout(vehicle.frame, vehicle.arm_length_m, vehicle.rotor_offsets_m)
     b, d = vehicle.thrust_factor_b, vehicle.drag_factor_d
     return np.vstack([b * np.ones(4), b * pos[:, 1], -b * pos[:, 0], -d * spin])
 
 
 def spin_directions(vehicle: VehicleParams) -> np.ndarray:
     """s_i, so that Omega = sum(s_i w_i) is the net rotor speed about body +z (eq. 7-8)."""
-    return rotor_layout(vehicle.frame, vehicle.arm_length_m)[1]
+    return rotor_layout(vehicle.frame, vehicle.arm_length_m, vehicle.rotor_offsets_m)[1]
 
 
 def _thrust_fraction(c: np.ndarray, am: ActuatorMap) -> np.ndarray:

@@ -175,6 +175,25 @@ class GroundSpec:
 
 
 @dataclass(frozen=True)
+class PeerSpec:
+    """Who the controller talks to and the peer's message conventions, as its sources state them
+    (the built-in profiles ``jmavsim`` and ``gazebo-iris`` cite them).  Read by the link; the
+    defaults are our own simulator's.
+
+    ``system_id`` 0: the peer takes its system id from the autopilot's (jMAVSim), so the controller
+    accepts the first HIL sender it hears.  ``hil_state_alt``: what HIL_STATE_QUATERNION.alt holds,
+    "msl" (mm above sea level, as common.xml says) or "ned-down" (1000 x the NED down coordinate,
+    jMAVSim).  ``needs_armed_heartbeat``: the peer applies controls only while the autopilot's
+    HEARTBEAT has MAV_MODE_FLAG_SAFETY_ARMED, and resets after ``heartbeat_timeout_s`` of silence."""
+
+    system_id: int = _f(1, lo=0, hi=255)
+    component_id: int = _f(200, lo=0, hi=255)
+    hil_state_alt: str = _f("msl", choices=("msl", "ned-down"))
+    needs_armed_heartbeat: bool = False
+    heartbeat_timeout_s: float = _f(0.0, lo=0.0)
+
+
+@dataclass(frozen=True)
 class Scenario:
     """Everything one run needs: what flies, what disturbs it, what measures it, what controls it."""
 
@@ -193,6 +212,7 @@ class Scenario:
     controller: ControllerParams = ControllerParams()
     observers: ObserverSpec = ObserverSpec()
     ground: GroundSpec = GroundSpec()
+    peer: PeerSpec = PeerSpec()
 
     @property
     def actuator(self) -> ActuatorMap:
@@ -411,6 +431,7 @@ __all__ = [
     "ActuatorMap",
     "ConfigError",
     "GroundSpec",
+    "PeerSpec",
     "ControllerParams",
     "DisturbanceSpec",
     "Gains",

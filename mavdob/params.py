@@ -74,6 +74,9 @@ class VehicleParams:
     drag_factor_d: float = BRESCIANI_DRAG_FACTOR_D
     rotor_inertia_jt: float = BRESCIANI_ROTOR_INERTIA_JT
     frame: str = "plus"  # "plus": the paper's eq. (10); "x": PX4 quad-X
+    # frame "x" only: (forward, lateral) offset of every rotor from the centre (m) when the frame is
+    # not square; (0, 0): arm_length / sqrt(2) each (airframe.rotor_layout)
+    rotor_offsets_m: tuple[float, float] = (0.0, 0.0)
     omega_min_rad_s: float = -UNLIMITED_OMEGA_MAX_RAD_S  # < 0: reversible rotors, b w |w|
     omega_max_rad_s: float = UNLIMITED_OMEGA_MAX_RAD_S
     motor_lag: bool = False
