@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 
 from mavdob.config import load_scenario
@@ -16,7 +14,6 @@ from sim_bridge.simulator import Simulator
 MAG_STD_GAUSS = 0.005  # jMAVSim's setNoise_Mag(0.005)
 BARO_STD_M = 0.1
 GPS_EVERY = 100  # 10 Hz at 1 kHz, as our simulator's HIL_GPS
-
 
 def _hover_with_estimator(seconds: float, euler0_rad, seed: int = 0, keep: bool = False):
     """The realistic scenario flown from its own state; the estimator fed only the raw sensors:
@@ -42,10 +39,8 @@ def _hover_with_estimator(seconds: float, euler0_rad, seed: int = 0, keep: bool 
         sim.step(core.update(m).omega_rad_s)
     return (sc, truth, att, pos, est) if keep else (sc, truth, att, pos)
 
-
 def _wrap(a):
     return (a + np.pi) % (2 * np.pi) - np.pi
-
 
 def test_attitude_converges_from_a_wrong_start_and_position_tracks_the_truth():
     sc, truth, att, pos = _hover_with_estimator(15.0, euler0_rad=(0.35, -0.2, 1.0))  # 20, -11, 57 deg off
@@ -60,7 +55,6 @@ def test_attitude_converges_from_a_wrong_start_and_position_tracks_the_truth():
     assert np.all(pos_rms < 0.05), pos_rms
     vel_rms = np.sqrt(np.mean((pos[late, 3:6] - truth[late, 3:6]) ** 2, axis=0))
     assert np.all(vel_rms < 0.1), vel_rms
-
 
 def test_gyro_bias_is_learnt_at_rest_on_the_ground():
     """The takeoff scenario's vehicle resting on the ground (rotors at idle: no motion), from a
