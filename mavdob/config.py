@@ -105,7 +105,8 @@ class ReferenceSpec:
     through ``waypoints_m`` at that speed limit, accelerating and braking at ``accel_m_s2`` and
     waiting ``dwell_s`` at each, smoothed at ``smoothing_rad_s`` (``control/reference.py``); 0: the
     set point is held as a step.
-    ``start_on_ground``: the observers are held until the vehicle is airborne (take-off)."""
+    ``start_on_ground``: the observers are held until the vehicle is airborne (take-off).
+    ``land``: after the last waypoint, descend at ``speed_m_s`` and touch down (landing)."""
 
     setpoint_m: tuple[float, float, float] = (0.0, 0.0, 1.0)
     initial_position_m: tuple[float, float, float] = (0.0, 0.0, 1.0)
@@ -116,6 +117,7 @@ class ReferenceSpec:
     smoothing_rad_s: float = _f(2.0, lo=0.0, lo_open=True, hi=1000.0)
     waypoints_m: tuple[tuple[float, float, float], ...] = ()
     start_on_ground: bool = False
+    land: bool = False
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,7 @@ def _fly_reference(spec: ReferenceSpec, start, seconds: float):
     p, v, a = np.empty(3), np.empty(3), np.empty(3)
     out = []
     for _ in range(int(seconds / DT)):
-        reference_step(np.array(start, dtype=float), np.array(spec.setpoint_m), rc, rs, p, v, a)
+        reference_step(np.array(start, dtype=float), np.zeros(3), np.array(spec.setpoint_m), rc, rs, p, v, a)
         out.append(np.concatenate([p, v, a]))
     return np.array(out)
 
@@ -109,3 +109,28 @@ def test_takeoff_scenario_reaches_one_metre_with_every_observer(observer):
     tol = 0.5 if observer == "none" else 0.05  # none: the 10 % mass error stays as a z offset
     assert abs(r.position_m[-1, 2] - 1.0) < tol
     assert np.abs(r.euler_rad[:, 0:2]).max() < np.radians(15.0)
+
+
+@pytest.mark.parametrize("observer", ["none", "proposed", "conventional-matched"])
+def test_landing_segment_touches_down_and_idles(observer):
+    """takeoff with [reference] land: up to 1 m, 3 s there, down at 0.5 m/s; once back at the
+    take-off height the observers are held and the rotors idle, and the vehicle rests on the ground."""
+    sc = load_scenario("takeoff")
+    sc = dataclasses.replace(sc, duration_s=14.0, reference=dataclasses.replace(sc.reference, land=True, dwell_s=3.0))
+    sim = Simulator(sc, np.random.default_rng(0))
+    core = ControllerCore.from_scenario(sc, observer)
+    touchdown_speed, top, tilt = None, 0.0, 0.0
+    for _ in range(int(sc.duration_s / sc.dt_s)):
+        vz_before = sim.state[5]
+        cmd = core.update(sim.measure())
+        sim.step(cmd.omega_rad_s)
+        top = max(top, sim.state[2])
+        tilt = max(tilt, np.abs(sim.state[6:8]).max())
+        if touchdown_speed is None and top > 0.5 and sim.state[2] == 0.0:
+            touchdown_speed = -vz_before
+    assert top > 0.9 and core.landed and not core.airborne
+    assert touchdown_speed is not None and touchdown_speed < 1.0
+    np.testing.assert_array_equal(sim.state[3:6], 0.0)  # resting
+    np.testing.assert_allclose(cmd.omega_rad_s, sc.vehicle.omega_min_rad_s)  # idle
+    np.testing.assert_array_equal(core.telemetry.tau_hat_rad_s2, 0.0)  # held
+    assert np.degrees(tilt) < 10.0

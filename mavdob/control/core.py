@@ -18,7 +18,7 @@ from mavdob.control.filters import filter_step
 from mavdob.frames import rotation_zyx
 from mavdob.control.mixer import Mixer, mix
 from mavdob.control.observers import AccelerationDOB, VelocityDOB, filter_arrays
-from mavdob.control.reference import reference_arrays, reference_step
+from mavdob.control.reference import AIRBORNE, LANDED, reference_arrays, reference_step
 from mavdob.params import ControllerParams, VehicleParams
 from mavdob.signals import Measurement, RotorCommand, interpolate
 
@@ -91,10 +91,15 @@ class ControllerCore:
         self._setpoint_m[:] = np.asarray(value, dtype=float)
 
     @property
+    def landed(self) -> bool:
+        """True once a landing has touched down (control/reference.py)."""
+        return bool(self.reference_state[9] == LANDED)
+
+    @property
     def airborne(self) -> bool:
         """False while a take-off waits on the ground with the observers held (control/reference.py)."""
         if self.reference_state[0]:
-            return bool(self.reference_state[9] > 0.0)
+            return bool(self.reference_state[9] == AIRBORNE)
         return not self.reference_c[5] > 0.0
 
     def ride_through(self, previous: Measurement, m: Measurement, lost: int) -> None:
@@ -166,10 +171,11 @@ def core_step(
         dob_in[2] -= g
         dob_in -= mu_applied
     pos_d, vel_d, acc_d, mu = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
-    if reference_step(pos, setpoint, ref_c, ref_s, pos_d, vel_d, acc_d):  # airborne: the observers run
+    phase = reference_step(pos, vel, setpoint, ref_c, ref_s, pos_d, vel_d, acc_d)
+    if phase == AIRBORNE:  # the observers run
         filter_step(abdob_M, abdob_x, dob_in, f_hat)  # AbDOB, eq. (26)
         filter_step(vbdob_M, vbdob_x, np.concatenate((omega_body, ang_acc_applied)), tau_hat)  # VbDOB, eq. (33)
-    else:  # on the ground before take-off: held, no integration of the ground's reaction
+    else:  # on the ground before take-off or after landing: held, no integration of its reaction
         for i in range(3):
             f_hat[i], tau_hat[i] = 0.0, 0.0
 
@@ -178,6 +184,9 @@ def core_step(
     command_filter_step(np.array([phi_d, theta_d]), euler[0:2], cf_coeffs, cf_state, cf_initialise, desired)
     u_demand[0] = u1
     attitude_law(euler, omega_body, desired, tau_hat, attitude_c, euler_d, u_demand[1:])
+    if phase == LANDED:  # on the ground: rotors to idle
+        for i in range(4):
+            u_demand[i] = 0.0
     saturated = mix(u_demand, mix_A, mix_A_inv, w2_min, w2_max, omega_cmd, u_achieved)
 
     # What was really applied, for the observers' next sample: the thrust the mixer granted
