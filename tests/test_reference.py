@@ -134,3 +134,26 @@ def test_landing_segment_touches_down_and_idles(observer):
     np.testing.assert_allclose(cmd.omega_rad_s, sc.vehicle.omega_min_rad_s)  # idle
     np.testing.assert_array_equal(core.telemetry.tau_hat_rad_s2, 0.0)  # held
     assert np.degrees(tilt) < 10.0
+
+
+def test_land_now_from_a_held_set_point():
+    """The node's --land-after: a vehicle holding a set point (no path configured) is told to land
+    at 6 s; it descends to the ground at the given speed and idles there."""
+    sc = load_scenario("takeoff")
+    sc = dataclasses.replace(sc, duration_s=12.0, reference=dataclasses.replace(
+        sc.reference, initial_position_m=(0.0, 0.0, 1.0), start_on_ground=False, speed_m_s=0.0))
+    sim = Simulator(sc, np.random.default_rng(0))
+    core = ControllerCore.from_scenario(sc, "proposed")
+    with pytest.raises(RuntimeError):
+        core.land_now()
+    vz_min = 0.0
+    for k in range(int(sc.duration_s / sc.dt_s)):
+        if k == int(6.0 / sc.dt_s):
+            assert abs(sim.state[2] - 1.0) < 0.05 and core.airborne
+            core.land_now(speed_m_s=0.4, ground_height_m=sc.ground.height_m)
+        cmd = core.update(sim.measure())
+        sim.step(cmd.omega_rad_s)
+        vz_min = min(vz_min, sim.state[5])
+    assert core.landed and sim.state[2] == 0.0
+    assert -0.6 < vz_min < -0.3  # it came down at about the speed asked for
+    np.testing.assert_allclose(cmd.omega_rad_s, sc.vehicle.omega_min_rad_s)

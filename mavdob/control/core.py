@@ -90,6 +90,24 @@ class ControllerCore:
         # In place: the compiled core_step holds this array (in _kernel_args), not the attribute.
         self._setpoint_m[:] = np.asarray(value, dtype=float)
 
+    def land_now(self, speed_m_s: float = 0.5, ground_height_m: float | None = None) -> None:
+        """Start the landing segment of control/reference.py from where the reference is now: down
+        at ``speed_m_s`` (m/s) to the ground, taken at ``ground_height_m`` (NWU z, m) or else at the
+        height of the first sample (a take-off from the ground).  For the node's --land-after."""
+        rc, rs = self.reference_c, self.reference_state
+        if not rs[0]:
+            raise RuntimeError("land_now before the first sample: the reference has not started")
+        if not rc[0] > 0.0:  # a held set point: start the path where the reference is
+            rc[0] = speed_m_s
+            rs[3:6] = rs[11:14] = rs[17:20]
+            rs[6:9] = rs[14:17] = 0.0
+        rc[0] = min(rc[0], speed_m_s)
+        rc[14] = 1.0
+        if ground_height_m is not None:
+            rs[10] = ground_height_m
+        rs[1] = rc[4] + 1.0  # the landing target (reference_step), past the last waypoint
+        rs[2] = 0.0
+
     @property
     def landed(self) -> bool:
         """True once a landing has touched down (control/reference.py)."""
