@@ -141,7 +141,7 @@ class ControllerParams:
     command_filter_zeta: float = 1.0
     # The command filter's third pole as a multiple of its w (laws.CommandFilter: it makes
     # phi_d'' strictly proper).  Our choice, see the noise and stability notes there.
-    command_filter_pole_ratio: float = 2.0
+    command_filter_pole_ratio: float = 4.0
     # What the AbDOB of eq. (26) is told was applied.  "command": mu of eq. (28)-(29) as the
     # paper has it, after the bounds and the tilt clamp, scaled by the thrust the mixer granted; its
     # estimate then also holds the attitude loop's tracking error, which the position loop corrects

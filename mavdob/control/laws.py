@@ -69,12 +69,15 @@ class CommandFilter:
     (a prefilter p/(s + p) on the raw command) makes y'' strictly proper: it rolls off as
     w^2 p / s above p, and y, y', y'' stay consistent derivatives of one signal.  The pole adds lag
     to the desired angle, which the x-theta and y-phi cascades feel: at p = w (a triple pole) the
-    realistic scenario's proposed DOB diverged; p = ``pole_ratio`` w = 2 w (params) is our choice
-    (realistic: 1.5 w also holds; 2 w leaves margin).  Discretised exactly (zero-order hold on u)
+    realistic scenario's proposed DOB diverged.  p = ``pole_ratio`` w = 4 w (params) is our choice:
+    at 2 w a fresh core started mid-flight on that vehicle (a restarted controller process)
+    diverged at 2 of 25 start times, at 4 w at none; the noise passed grows with p (realistic,
+    proposed DOB: the mixer cuts the demand on 0.8 % of steps at 2 w, 1.15 % at 4 w, 5.4 % with
+    the second-order filter).  Discretised exactly (zero-order hold on u)
     by scipy.signal.cont2discrete; ``state`` is updated in place.
     """
 
-    def __init__(self, omega_rad_s: float, zeta: float, dt_s: float, channels: int, pole_ratio: float = 2.0):
+    def __init__(self, omega_rad_s: float, zeta: float, dt_s: float, channels: int, pole_ratio: float = 4.0):
         w, p = omega_rad_s, pole_ratio * omega_rad_s
         # (s^2 + 2 zeta w s + w^2)(s + p) = s^3 + a2 s^2 + a1 s + w^2 p
         a2, a1 = 2.0 * zeta * w + p, w * w + 2.0 * zeta * w * p
