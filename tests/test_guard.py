@@ -34,6 +34,7 @@ from mavdob.config import load_scenario
 from mavdob.link.connection import ConnectError, link_setup, open_link, parse_connect
 from mavdob.link.guard import CONTROLLER, SIMULATOR, AllowList, InboundGuard
 from mavdob.link.node import ControllerNode, FailsafeParams
+from mavdob.link.readiness import wait_ready
 from mavdob.link.signing import CONTROLLER_LINK_ID, SIMULATOR_LINK_ID, enable_on_parser
 from sim_bridge.bridge import BridgeOptions, SimBridge
 
@@ -94,14 +95,15 @@ class ControllerHarness:
     """A ControllerNode running in a thread on a real udpin socket; the test is its simulator."""
 
     def __init__(self, key: bytes | None = None, allow: str = "1:200", scenario: str = "realistic",
-                 rate_hz: float | None = 1000.0, failsafe: FailsafeParams = FailsafeParams(), sender_key: bytes | None = "same"):
+                 rate_hz: float | None = 1000.0, failsafe: FailsafeParams = FailsafeParams(), sender_key: bytes | None = "same",
+                 **node_options):
         self.port = free_udp_port()
         self.logs: list[str] = []
         self.scenario = load_scenario(scenario)
         self.conn = open_link(f"udpin:127.0.0.1:{self.port}", 1, 1)
         guard = link_setup(key, self.conn, AllowList.parse(allow), CONTROLLER, CONTROLLER_LINK_ID, self.logs.append)
         self.node = ControllerNode(self.conn, self.scenario, "proposed", rate_hz=rate_hz, log=self.logs.append,
-                                   guard=guard, failsafe=failsafe)
+                                   guard=guard, failsafe=failsafe, **node_options)
         self.guard = guard
         self.sim = SimBridge(None, self.scenario, seed=1)  # only to build genuine sample bundles
         self.tx = packer(1, 200, key if sender_key == "same" else sender_key, link_id=SIMULATOR_LINK_ID)
@@ -312,25 +314,29 @@ class Relay:
 def spawn(args: list[str], log: Path, cwd: Path | None = None) -> subprocess.Popen:
     fh = open(log, "wb")
     try:
+        # PYTHONPATH: this tree's code also when the process runs in another directory (cwd)
+        path = os.pathsep.join(p for p in (str(REPO), os.environ.get("PYTHONPATH", "")) if p)
         return subprocess.Popen([sys.executable, *args], stdout=fh, stderr=subprocess.STDOUT, cwd=cwd or REPO,
-                                env=dict(os.environ, PYTHONUNBUFFERED="1"))
+                                env=dict(os.environ, PYTHONUNBUFFERED="1", PYTHONPATH=path))
     finally:
         fh.close()
 
 
-def wait_bound(port: int, proc: subprocess.Popen, log: Path, timeout_s: float = 30.0) -> None:
-    """Wait until some socket is bound on UDP ``port`` (read from /proc/net/udp, which cannot steal it)."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        with open("/proc/net/udp") as fh:
-            next(fh)
-            if any(int(line.split()[1].split(":")[1], 16) == port for line in fh):
-                return
-        if proc.poll() is not None:
-            raise AssertionError(f"exited with {proc.returncode} before binding: {log.read_text()}")
-        if time.monotonic() > deadline:
-            raise AssertionError(f"port {port} not bound within {timeout_s} s")
-        time.sleep(0.02)
+def spawn_ready(args: list[str], log: Path, cwd: Path | None = None) -> subprocess.Popen:
+    """``spawn`` with ``--ready-file`` (beside the log), returning once the process says it is ready:
+    its kernels loaded and its socket open.  No fixed wait: only a hang reaches readiness's overall
+    timeout (mavdob.link.readiness.READY_TIMEOUT_S), and then the process is killed."""
+    ready = log.with_name(log.name + ".ready")
+    ready.unlink(missing_ok=True)
+    proc = spawn([*args, "--ready-file", str(ready)], log, cwd=cwd)
+    try:
+        wait_ready(ready, proc, log=log)
+    except RuntimeError as exc:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5)
+        raise AssertionError(str(exc)) from None
+    return proc
 
 
 def stop(proc: subprocess.Popen, timeout_s: float = 15.0) -> int:
@@ -407,17 +413,55 @@ def test_cli_refuses_a_file_as_connect_and_creates_nothing(argv_prefix, tmp_path
 def test_feed_never_raises_and_counts_every_drop():
     g = InboundGuard(CONTROLLER, AllowList.parse("1:200"), log=lambda text: None)
     rng = np.random.default_rng(0)
-    for i in range(3000):
+    good = pack(packer(1, 200), codec.encode_attitude(1001, _level_measurement()))
+    n = 3000
+    for i in range(n):
         data = rng.integers(0, 256, size=int(rng.integers(0, 300)), dtype=np.uint8).tobytes()
         if i % 3 == 0:  # start at a frame marker, so the header and CRC paths are exercised too
             data = bytes([0xFD if i % 2 else 0xFE]) + data
+        if i % 5 == 0:  # a genuine header with damage after it: decoded, then refused (bad CRC)
+            data = good[:12] + data[:len(good) - 12]
         assert g.feed(data, float(i)) == []
     c = g.counters
     assert c.accepted == 0 and c.dropped[G.GUARD_ERROR] == 0
-    assert c.dropped[G.GARBAGE] > 0 and c.dropped[G.TRUNCATED] > 0 and c.dropped[G.BAD_CRC] > 0
+    for reason in (G.GARBAGE, G.TRUNCATED, G.BAD_CRC, G.OVERSIZED, G.MULTIPLE_FRAMES):
+        assert c.dropped[reason] > 0, reason
+    # every non-empty datagram is counted under exactly one reason
+    empty = c.datagrams - c.dropped_total
+    assert 0 <= empty < 30 and c.dropped_total + empty == n
     # a valid message right after all that is accepted: the parser starts clean on each datagram
-    msg = codec.encode_attitude(1001, _level_measurement())
-    assert len(g.feed(pack(packer(1, 200), msg), 1e4)) == 1
+    assert len(g.feed(good, 1e4)) == 1
+
+
+def _sensor_bytes(system: int = 1, component: int = 200, key: bytes | None = None) -> bytes:
+    from sim_bridge.bridge import SimBridge
+
+    bridge = SimBridge(None, load_scenario("paper"), seed=1)
+    return pack(packer(system, component, key), bridge.sample_messages(0, bridge.sim.measure())[-1])
+
+
+def test_hostile_datagrams_are_dropped_unread_and_their_cost_counted():
+    """A 64 KB datagram, several frames in one datagram, and frames from a stranger (signed with
+    the right key or not) are dropped from their length and header bytes: pymavlink never parses
+    them (``decoded`` stays 0) nor checks a signature; bytes and time are counted."""
+    key = b"k" * 32
+    g = InboundGuard(CONTROLLER, AllowList.parse("1:200"), signing_key=key, log=lambda text: None)
+    signatures = lambda: (g.parser.signing.goodsig_count, g.parser.signing.badsig_count)  # noqa: E731
+    genuine = _sensor_bytes(key=key)
+    big = genuine * (65_000 // len(genuine))
+    stranger = _sensor_bytes(66, 6, key)
+    cases = [(big, G.OVERSIZED), (genuine + genuine, G.MULTIPLE_FRAMES), (stranger, G.WRONG_SENDER),
+             (_sensor_bytes(1, 200), G.UNSIGNED), (genuine[:-1], G.TRUNCATED)]
+    for data, reason in cases:
+        before = dict(g.counters.dropped)
+        assert g.feed(data, 1.0) == []
+        assert {r: g.counters.dropped[r] - before[r] for r in before if g.counters.dropped[r] != before[r]} == {reason: 1}
+    c = g.counters
+    assert c.decoded == 0 and c.unread_drops == len(cases) and signatures() == (0, 0)
+    assert c.dropped_bytes == sum(len(d) for d, _ in cases) and c.drop_time_s > 0
+    link = g.summary()
+    assert link["drop_cost"]["dropped_bytes"] == c.dropped_bytes and link["drop_cost"]["unread_drops"] == len(cases)
+    assert len(g.feed(genuine, 2.0)) == 1 and c.decoded == 1 and signatures() == (1, 0)
 
 
 def test_check_refuses_a_message_object_built_outside_the_parser():
@@ -692,6 +736,52 @@ def test_listening_controller_answers_only_an_accepted_sender(ctl):
     ctl.step(1)
 
 
+def test_an_accepted_heartbeat_from_elsewhere_does_not_redirect_the_answers():
+    """Unsigned, a HEARTBEAT or COMMAND_ACK with the simulator's ids from another address is
+    accepted (the allow-list is not authentication), but a listening controller keeps answering
+    the address the accepted HIL_SENSOR came from.  Both forgeries arrive right after the genuine
+    sample, before the controller reads, as they would under a steady stream of them."""
+    from mavdob.link.connection import Receiver
+
+    port = free_udp_port()
+    conn = open_link(f"udpin:127.0.0.1:{port}", 1, 1)
+    guard = InboundGuard(CONTROLLER, AllowList.parse("1:200"), log=lambda text: None)
+    receiver = Receiver(conn, guard)
+    tx = packer(1, 200)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sim, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as forger:
+        sim.bind(("127.0.0.1", 0))
+        forger.bind(("127.0.0.1", 0))
+        sim.sendto(_sensor_bytes(), ("127.0.0.1", port))
+        forger.sendto(pack(tx, common.MAVLink_heartbeat_message(2, 0, 0, 0, 4, 3)), ("127.0.0.1", port))
+        forger.sendto(pack(tx, common.MAVLink_command_ack_message(511, 0, 0, 0, 1, 1)), ("127.0.0.1", port))
+        got = []
+        wait_until(lambda: got.extend(receiver.poll(0.1)) or len(got) == 3, what="three messages accepted")
+        assert [m.get_type() for m in got] == ["HIL_SENSOR", "HEARTBEAT", "COMMAND_ACK"]
+        assert receiver.peer_address == sim.getsockname() and conn.clients == {sim.getsockname()}
+        forger.sendto(_sensor_bytes(), ("127.0.0.1", port))  # an accepted HIL_SENSOR does steer (unsigned)
+        wait_until(lambda: got.extend(receiver.poll(0.1)) or len(got) == 4, what="the fourth message")
+        assert receiver.peer_address == forger.getsockname()
+    conn.close()
+
+
+def test_one_forged_sensor_59_s_ahead_does_not_lock_the_controller_out(ctl):
+    """Unsigned, one HIL_SENSOR 59 s ahead (inside the 60 s jump window) is accepted; the genuine
+    stream behind it is then time_backwards, until RESYNC_SAMPLES of it in a row take it back."""
+    from mavdob.link.sessions import RESYNC_SAMPLES
+
+    ctl.step(1)
+    ctl.send(ctl.sensor(1 + 59_000))
+    ctl.answer_to(ctl.t(1 + 59_000))
+    before = ctl.node.counters.core_updates
+    for k in range(2, 2 + RESYNC_SAMPLES - 1):
+        ctl.send(*ctl.bundle(k))
+    wait_until(lambda: ctl.dropped(G.TIME_BACKWARDS) >= RESYNC_SAMPLES - 1, what="the genuine stream dropped")
+    for k in range(2 + RESYNC_SAMPLES - 1, 2 + RESYNC_SAMPLES + 20):
+        assert ctl.step(k).time_usec == ctl.t(k)
+    assert ctl.guard.counters.notes[G.TIME_RESYNC] == 1
+    assert ctl.node.counters.core_updates - before >= 20  # flown again, not just answered
+
+
 # --------------------------------------------------------------------------------------------
 # The real processes: counters on stderr and in --json, and no file opened by any message
 
@@ -705,11 +795,10 @@ def test_controller_process_counts_drops_in_json_and_on_stderr_and_opens_no_file
     log, js = tmp_path / "ctl.log", tmp_path / "ctl.json"
     work = tmp_path / "cwd"
     work.mkdir()
-    proc = spawn(["-m", "mavdob", "controller", "--connect", f"udpin:127.0.0.1:{port}", "--scenario", "realistic",
-                  "--rate", "1000", "--json", str(js), "--status-every", "0.2", "--max-runtime", "60"], log, cwd=work)
+    proc = spawn_ready(["-m", "mavdob", "controller", "--connect", f"udpin:127.0.0.1:{port}", "--scenario", "realistic",
+                        "--rate", "1000", "--json", str(js), "--status-every", "0.2", "--max-runtime", "60"], log, cwd=work)
     h = None
     try:
-        wait_bound(port, proc, log)
         h = _RemoteController(port)
         h.step(0)
         files_before = _fds_settled(proc.pid)
@@ -762,9 +851,9 @@ def test_simulator_process_counts_drops_in_json(tmp_path):
     port = sock.getsockname()[1]
     work = tmp_path / "cwd"
     work.mkdir()
-    proc = spawn(["-m", "sim_bridge", "--connect", f"udpout:127.0.0.1:{port}", "--scenario", "px4x",
-                  "--duration", "0.02", "--json", str(js), "--reply-timeout", "10", "--resend-interval", "0",
-                  "--status-every", "0.2"], log, cwd=work)
+    proc = spawn_ready(["-m", "sim_bridge", "--connect", f"udpout:127.0.0.1:{port}", "--scenario", "px4x",
+                        "--duration", "0.02", "--json", str(js), "--reply-timeout", "10", "--resend-interval", "0",
+                        "--status-every", "0.2"], log, cwd=work)
     h = SimHarness.__new__(SimHarness)  # its helpers, on our socket
     h.sock, h.rx, h.received, h.logs, h.sim_addr, h.dt_us = sock, parser(), [], [], None, 4000
     scen = load_scenario("px4x")

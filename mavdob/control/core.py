@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mavdob._jit import assign, jit, matvec, preload
+from mavdob._jit import assign, jit, preload
 from mavdob.config import ObserverSpec, ReferenceSpec, Scenario
 from mavdob.control.laws import AttitudeController, PositionController, attitude_law, command_filter_step, position_law
 from mavdob.control.filters import filter_step
@@ -78,7 +78,7 @@ class ControllerCore:
         # Loaded now, not at the first sample (see _jit.preload); on copies, so the state stays.
         scratch = [a.copy(order="K") if isinstance(a, np.ndarray) else a for a in self._kernel_args]
         hover = (np.array([0.0, 0.0, self.g]), np.zeros(3), np.zeros(3), self._setpoint_m.copy(), np.zeros(3))
-        preload(core_step, *hover, *scratch, True, *(np.empty(n) for n in (3, 3, 3, 4, 4, 4)))
+        preload(core_step, *hover, *scratch, True, *(np.empty(n) for n in (3, 3, 3, 4, 4, 4, 3)))
 
     @property
     def setpoint_m(self) -> np.ndarray:
@@ -154,19 +154,19 @@ class ControllerCore:
         """One control period: observers, position loop, attitude loop, mixer (``core_step``)."""
         cf = self.attitude.command_filter
         f_hat, tau_hat, euler_d = np.empty(3), np.empty(3), np.empty(3)
-        u_demand, omega, u_achieved = np.empty(4), np.empty(4), np.empty(4)
+        u_demand, omega, u_achieved, pos_d = np.empty(4), np.empty(4), np.empty(4), np.empty(3)
         f64 = np.asarray  # no copy for the float64 arrays that the sensors and the link produce
         saturated = core_step(
             f64(m.specific_force_body_m_s2, dtype=float), f64(m.omega_body_rad_s, dtype=float),
             f64(m.euler_rad, dtype=float), f64(m.pos_world_m, dtype=float), f64(m.vel_world_m_s, dtype=float),
-            *self._kernel_args, not cf.initialised, f_hat, tau_hat, euler_d, u_demand, omega, u_achieved,
+            *self._kernel_args, not cf.initialised, f_hat, tau_hat, euler_d, u_demand, omega, u_achieved, pos_d,
         )
         cf.initialised = True
         self.abdob.estimate_m_s2, self.vbdob.estimate_rad_s2 = f_hat, tau_hat
         t = self.telemetry
         t.f_hat_m_s2, t.tau_hat_rad_s2, t.euler_d_rad = f_hat, tau_hat, euler_d
         t.u_demand, t.saturated = u_demand, saturated
-        t.pos_d_m = self.reference_state[17:20].copy()
+        t.pos_d_m = pos_d
         return RotorCommand(omega_rad_s=omega, u_achieved=u_achieved, saturated=saturated)
 
 
@@ -175,31 +175,41 @@ def core_step(
     f_body, omega_body, euler, pos, vel,  # the measurement
     g, inertia, setpoint, ref_c, ref_s, position_c, attitude_c, abdob_M, abdob_x, vbdob_M, vbdob_x, cf_coeffs, cf_state,
     mix_A, mix_A_inv, w2_min, w2_max, mu_applied, ang_acc_applied, cf_initialise,  # the core (see __init__)
-    f_hat, tau_hat, euler_d, u_demand, omega_cmd, u_achieved,  # written
+    f_hat, tau_hat, euler_d, u_demand, omega_cmd, u_achieved, pos_d,  # written (pos_d: the reference flown)
 ) -> bool:
     """ControllerCore.update in compiled code: the same observers, laws and mixer that the classes
     call, in one call from Python.  Advances the filters' states and the applied commands in place;
-    returns True when the mixer cut the demand."""
+    returns True when the mixer cut the demand.  Writes the reference flown at this sample (p_d of
+    eq. (28), NWU, m: control/reference.py) to pos_d."""
+    # The small vectors below share one scratch array (this runs every sample).
+    scratch = np.zeros(17)
+    dob_in, mu, angles_d, vel_d, acc_d = scratch[0:6], scratch[6:9], scratch[9:11], scratch[11:14], scratch[14:17]
     R = rotation_zyx(euler[0], euler[1], euler[2])
     by_attitude = position_c[12] > 0.0  # ControllerParams.abdob_input == "attitude"
-    if by_attitude:  # specific force less the applied thrust per mass (0, 0, U1/m), into the world
-        dob_in = matvec(R, f_body - mu_applied)
-    else:  # measured world acceleration a = R f + (0, 0, -g), less the applied mu
-        dob_in = matvec(R, f_body)
-        dob_in[2] -= g
-        dob_in -= mu_applied
-    pos_d, vel_d, acc_d, mu = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
+    for i in range(3):
+        a = 0.0  # (R v)_i summed as matvec sums it (the same rounding)
+        if by_attitude:  # specific force less the applied thrust per mass (0, 0, U1/m), into the world
+            for j in range(3):
+                a += R[i, j] * (f_body[j] - mu_applied[j])
+            dob_in[i] = a
+        else:  # measured world acceleration a = R f + (0, 0, -g), less the applied mu
+            for j in range(3):
+                a += R[i, j] * f_body[j]
+            dob_in[i] = (a - g if i == 2 else a) - mu_applied[i]
     phase = reference_step(pos, vel, setpoint, ref_c, ref_s, pos_d, vel_d, acc_d)
     if phase == AIRBORNE:  # the observers run
-        filter_step(abdob_M, abdob_x, dob_in, f_hat)  # AbDOB, eq. (26)
-        filter_step(vbdob_M, vbdob_x, np.concatenate((omega_body, ang_acc_applied)), tau_hat)  # VbDOB, eq. (33)
+        filter_step(abdob_M, abdob_x, dob_in[0:3], f_hat)  # AbDOB, eq. (26)
+        for i in range(3):
+            dob_in[i], dob_in[3 + i] = omega_body[i], ang_acc_applied[i]
+        filter_step(vbdob_M, vbdob_x, dob_in, tau_hat)  # VbDOB, eq. (33)
     else:  # on the ground before take-off or after landing: held, no integration of its reaction
         for i in range(3):
             f_hat[i], tau_hat[i] = 0.0, 0.0
 
     u1, phi_d, theta_d = position_law(pos, vel, pos_d, vel_d, acc_d, f_hat, position_c, mu)
     desired = np.empty((3, 2))
-    command_filter_step(np.array([phi_d, theta_d]), euler[0:2], cf_coeffs, cf_state, cf_initialise, desired)
+    angles_d[0], angles_d[1] = phi_d, theta_d
+    command_filter_step(angles_d, euler[0:2], cf_coeffs, cf_state, cf_initialise, desired)
     u_demand[0] = u1
     attitude_law(euler, omega_body, desired, tau_hat, attitude_c, euler_d, u_demand[1:])
     if phase == LANDED:  # on the ground: rotors to idle
@@ -218,5 +228,6 @@ def core_step(
         mu_applied[2] += g
         mu_applied *= thrust_ratio
         mu_applied[2] -= g
-    assign(ang_acc_applied, u_achieved[1:] / inertia)
+    for i in range(3):
+        ang_acc_applied[i] = u_achieved[1 + i] / inertia[i]
     return saturated

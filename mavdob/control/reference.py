@@ -83,13 +83,15 @@ def reference_step(pos_m, vel_m_s, setpoint_m, rc, rs, pos_d, vel_d, acc_d) -> f
         assign(rs[17:20], setpoint_m)
         return rs[9]
     # The path: a trapezoidal speed profile along the straight line to the target.
+    # (Scalars, not arrays: this runs every sample.)
     k = int(rs[1])
     last = min(k, n_wp)
-    target = setpoint_m.copy() if last == 0 else rc[N_CONSTANTS + 3 * (last - 1):N_CONSTANTS + 3 * last].copy()
+    t0, t1, t2 = (setpoint_m[0], setpoint_m[1], setpoint_m[2]) if last == 0 else (
+        rc[N_CONSTANTS + 3 * last - 3], rc[N_CONSTANTS + 3 * last - 2], rc[N_CONSTANTS + 3 * last - 1])
     if k > n_wp:  # landing: straight down, towards below the take-off height
-        target[2] = rs[10] - LANDING_DEPTH_M
-    gap = target - rs[11:14]
-    dist = math.sqrt(gap[0] ** 2 + gap[1] ** 2 + gap[2] ** 2)
+        t2 = rs[10] - LANDING_DEPTH_M
+    g0, g1, g2 = t0 - rs[11], t1 - rs[12], t2 - rs[13]
+    dist = math.sqrt(g0**2 + g1**2 + g2**2)
     s_old = math.sqrt(rs[6] ** 2 + rs[7] ** 2 + rs[8] ** 2)
     if dist == 0.0:
         rs[2] -= dt
@@ -102,8 +104,9 @@ def reference_step(pos_m, vel_m_s, setpoint_m, rc, rs, pos_d, vel_d, acc_d) -> f
     arrived = s_new * dt >= dist
     w = rc[13]
     for i in range(3):
-        rs[6 + i] = 0.0 if arrived else s_new * gap[i] / dist
-        r = target[i] if arrived else rs[11 + i] + rs[6 + i] * dt
+        target, gap = (t0, g0) if i == 0 else ((t1, g1) if i == 1 else (t2, g2))
+        rs[6 + i] = 0.0 if arrived else s_new * gap / dist
+        r = target if arrived else rs[11 + i] + rs[6 + i] * dt
         rs[11 + i] = r
         # The smoothing filter p'' = w^2 (r - p) - 2 w p' (zero-order hold on r)
         p, pd = rs[3 + i], rs[14 + i]

@@ -7,6 +7,7 @@ the (command-filtered) desired angles the controller used at that sample.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -16,6 +17,7 @@ from sim_bridge.simulator import Simulator
 
 from mavdob.config import Scenario
 from mavdob.control.core import ControllerCore
+from mavdob.studies import batch
 
 # Table II of the paper (conventional DOB, proposed DOB): whole-run values.
 PAPER_TABLE2 = {
@@ -31,10 +33,13 @@ PAPER_TABLE2 = {
     },
 }
 ERROR_CHANNELS = (("x", "m"), ("y", "m"), ("z", "m"), ("phi", "deg"), ("theta", "deg"), ("psi", "deg"))
+# The disturbance estimates: F_hat (m/s^2) and tau_hat (rad/s^2), the columns of RunResult.estimate.
+ESTIMATE_CHANNELS = (("x", "m_s2"), ("y", "m_s2"), ("z", "m_s2"), ("phi", "rad_s2"), ("theta", "rad_s2"),
+                     ("psi", "rad_s2"))
 METRIC_KEYS = tuple(f"{kind}_{axis}_{unit}" for axis, unit in ERROR_CHANNELS for kind in ("rms", "max"))
 # A run whose position error passes this, or whose attitude passes 90 deg, has left hover for good.
-DIVERGED_POSITION_M = 100.0
-DIVERGED_ANGLE_RAD = math.pi / 2
+DIVERGED_POSITION_M = batch.DIVERGED_POSITION_M
+DIVERGED_ANGLE_RAD = batch.DIVERGED_ANGLE_RAD
 # "Saturates most of the time": the mixer cut the demand on more than this fraction of steps.
 SATURATED_FRACTION = 0.5
 
@@ -85,22 +90,33 @@ def left_hover(setpoint_m, state) -> bool:
             or abs(z - s[2]) > DIVERGED_POSITION_M or abs(s[6]) > DIVERGED_ANGLE_RAD or abs(s[7]) > DIVERGED_ANGLE_RAD)
 
 
-def run_inprocess(scenario: Scenario, observer: str, seed: int | None = None) -> RunResult:
-    """Fly ``scenario`` with one observer, simulator and controller in this process."""
+def run_inprocess(scenario: Scenario, observer: str, seed: int | None = None,
+                  command_delay_steps: int = 0) -> RunResult:
+    """Fly ``scenario`` with one observer, simulator and controller in this process, Python calling
+    the simulator and the core once per control period (the reference for ``run_compiled``).
+
+    ``command_delay_steps``: each rotor command reaches the rotors that many control periods late
+    (the first ones hold the first command), while the controller believes it applied at once: an
+    extra delay in the loop at the actuator, where ``studies.analysis`` breaks it for the margins."""
     rng = np.random.default_rng(scenario.seed if seed is None else seed)
     sim = Simulator(scenario, rng)
     core = ControllerCore.from_scenario(scenario, observer)
     n = scenario.steps
     # One row per sample; the errors are computed from the states after the run.
-    states, euler_d, dist = np.zeros((n, 16)), np.zeros((n, 3)), np.zeros((n, 6))
-    est, omega, sat = np.zeros((n, 6)), np.zeros((n, 4)), np.zeros(n, dtype=bool)
-    u, pos_d = np.zeros((n, 4)), np.zeros((n, 3))
+    rec = _series(n)
+    states, euler_d, dist, est, omega, sat, u, pos_d = rec
     setpoint = tuple(float(c) for c in scenario.reference.setpoint_m)
     diverged = None
+    pending: list = []
     k = 0
     for k in range(n):
         t = sim.t_s
         cmd = core.update(sim.measure())
+        if command_delay_steps:
+            pending.append(cmd)
+            cmd = pending[max(0, len(pending) - 1 - command_delay_steps)]
+            if len(pending) > command_delay_steps:
+                pending.pop(0)
         tel = core.telemetry
         state = sim.state
         states[k], euler_d[k], dist[k] = state, tel.euler_d_rad, sim.disturbance(t)
@@ -114,7 +130,33 @@ def run_inprocess(scenario: Scenario, observer: str, seed: int | None = None) ->
         except FloatingPointError:
             diverged = t
             break
-    m = k + 1
+    return _result(scenario, observer, rec, k + 1, diverged)
+
+
+def run_compiled(scenario: Scenario, observer: str, seed: int | None = None) -> RunResult:
+    """``run_inprocess`` in one compiled call (``batch.fly``): the same numbers, step by step
+    (tests/test_batch.py), without Python in the loop."""
+    rng = np.random.default_rng(scenario.seed if seed is None else seed)
+    v = batch.Vehicle(scenario, observer, rng)
+    rec = _series(scenario.steps)
+    acc = np.zeros(batch.METRIC_SIZE)
+    m, code = batch.fly(v.sim_args, v.state, v.omega_held, v.core._kernel_args, v.noise, v.setpoint, 0,
+                        scenario.steps, v.settle_step, acc, *rec)
+    # The time of the last sample flown, computed as Simulator.t_s computes it
+    diverged = None if code == batch.FLYING else (m - 1) * scenario.dt_s
+    return _result(scenario, observer, rec, m, diverged)
+
+
+def _series(n: int) -> tuple[np.ndarray, ...]:
+    """Empty run records: states (n, 16), desired angles (n, 3), disturbance (n, 6), estimates (n, 6),
+    rotor commands (n, 4), saturated (n), (U1..U4) granted (n, 4), the reference flown (n, 3)."""
+    return (np.zeros((n, 16)), np.zeros((n, 3)), np.zeros((n, 6)), np.zeros((n, 6)), np.zeros((n, 4)),
+            np.zeros(n, dtype=bool), np.zeros((n, 4)), np.zeros((n, 3)))
+
+
+def _result(scenario: Scenario, observer: str, rec, m: int, diverged: float | None) -> RunResult:
+    """The RunResult of the first m samples of the records ``rec`` (see ``_series``)."""
+    states, euler_d, dist, est, omega, sat, u, pos_d = rec
     return RunResult(
         scenario=scenario.name,
         observer=observer,
@@ -174,22 +216,46 @@ def effort_metrics(omega_rad_s: np.ndarray, u_n: np.ndarray | None) -> dict[str,
 EFFORT_KEYS = ("omega_min_rad_s", "omega_max_rad_s", "rms_u1_n", "rms_u2_nm", "rms_u3_nm", "rms_u4_nm")
 
 
-def summarize(result: RunResult, settle_time_s: float) -> dict:
-    """Table II entries of one in-process run (see ``summarize_errors``), and the effort columns
-    (``effort_metrics``) beside saturated_fraction."""
+def summarize(result: RunResult, settle_time_s: float, quiet: RunResult | None = None) -> dict:
+    """Table II entries of one in-process run (see ``summarize_errors``), and the RMS of the attitude
+    angles themselves after the settling time (rms_<angle>_motion_deg_settled).  With ``quiet``, the same
+    scenario and seed flown without the disturbance, also the noise of each disturbance estimate:
+    its standard deviation there over t >= settle_time_s, under noise_<axis>_<unit> (the sensor
+    noise the observer feeds into the control; with the disturbance on, the estimate also holds
+    the couplings' responses, which are not noise).  And the effort columns (``effort_metrics``)
+    beside saturated_fraction."""
     out = summarize_errors(result.t_s, result.error, result.saturated, settle_time_s, result.diverged_at_s)
     if result.omega_rad_s.size:
         out.update(effort_metrics(result.omega_rad_s, result.u_n))
+    if out["status"] != "diverged":
+        # How much the vehicle itself moves (the error rows measure tracking of the desired angles).
+        sel = result.t_s >= settle_time_s
+        for i, axis in enumerate(("phi", "theta", "psi")):
+            angle = np.degrees(result.euler_rad[sel, i])
+            out[f"rms_{axis}_motion_deg_settled"] = float(np.sqrt(np.mean(angle**2))) if angle.size else None
+    if quiet is not None and quiet.diverged_at_s is None:
+        sel = quiet.t_s >= settle_time_s
+        for i, (axis, unit) in enumerate(ESTIMATE_CHANNELS):
+            out[f"noise_{axis}_{unit}"] = float(np.std(quiet.estimate[sel, i])) if sel.any() else None
     return out
 
 
-def table2(scenario: Scenario, observers, runner=run_inprocess) -> dict:
-    """Run every observer on the same scenario (same seed: the same noise) -> the Table II JSON."""
+def without_disturbance(scenario: Scenario) -> Scenario:
+    """The same scenario (vehicle, noise, seed) with every disturbance scaled to zero."""
+    return dataclasses.replace(scenario, disturbance=dataclasses.replace(scenario.disturbance, scale=0.0))
+
+
+def table2(scenario: Scenario, observers, runner=run_compiled, estimate_noise: bool = False) -> dict:
+    """Run every observer on the same scenario (same seed: the same noise) -> the Table II JSON.
+
+    ``estimate_noise``: also fly each observer without the disturbance, for the estimates' noise
+    rows (``summarize``)."""
     results = {obs: runner(scenario, obs) for obs in observers}
+    quiet = {obs: runner(without_disturbance(scenario), obs) if estimate_noise else None for obs in observers}
     return {
         "scenario": scenario.name,
         "settle_time_s": scenario.settle_time_s,
-        "observers": {obs: summarize(r, scenario.settle_time_s) for obs, r in results.items()},
+        "observers": {obs: summarize(r, scenario.settle_time_s, quiet[obs]) for obs, r in results.items()},
     }, results
 
 
@@ -204,7 +270,8 @@ def _cell(summary: dict, key: str) -> str:
 def format_table2(table: dict, paper: bool = True) -> str:
     """Table II's layout: one row per criterion, the paper's numbers beside ours."""
     observers = list(table["observers"])
-    labels = {"none": "none", "conventional": "conv", "proposed": "prop", "conventional-matched": "conv-match"}
+    labels = {"none": "none", "conventional": "conv", "proposed": "prop", "conventional-matched": "conv-match",
+              "internal-model": "int-model"}
     head = ["criterion"] + (["paper DOB", "paper prop"] if paper else [])
     head += [labels.get(o, o) for o in observers] + [f"{labels.get(o, o)} t>{table['settle_time_s']:g}s" for o in observers]
     rows = [head]
@@ -220,6 +287,17 @@ def format_table2(table: dict, paper: bool = True) -> str:
     for key in EFFORT_KEYS + ("saturated_fraction",):
         cells = [f"{table['observers'][o][key]:.4g}" if key in table["observers"][o] else "-" for o in observers]
         rows.append([key] + (["", ""] if paper else []) + cells + [""] * len(observers))
+    # Settled-only rows, in the settled columns: the attitude motion and the estimates' noise.
+    settled_rows = [(f"rms_{a}_motion_deg_settled", f"RMS {a} itself (deg)") for a in ("phi", "theta", "psi")]
+    settled_rows += [(f"noise_{axis}_{unit}", f"noise {'F' if unit == 'm_s2' else 'tau'}_hat_{axis} "
+                      f"({unit.replace('_s2', '/s^2')})") for axis, unit in ESTIMATE_CHANNELS]
+    for key, label in settled_rows:
+        if not any(key in s for s in table["observers"].values()):
+            continue
+        row = [label]
+        row += [""] * ((2 if paper else 0) + len(observers))
+        row += ["-" if key not in table["observers"][o] else _cell(table["observers"][o], key) for o in observers]
+        rows.append(row)
     widths = [max(len(r[i]) for r in rows) for i in range(len(head))]
     lines = ["  ".join(c.rjust(w) if j else c.ljust(w) for j, (c, w) in enumerate(zip(r, widths))) for r in rows]
     lines.insert(1, "-" * len(lines[0]))
