@@ -14,7 +14,7 @@ import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from mavdob.params import ControllerParams, Gains, VehicleParams
+from mavdob.params import ACTUATOR_MAPS, ActuatorMap, ControllerParams, Gains, VehicleParams
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 AXES = ("x", "y", "z", "phi", "theta", "psi")
@@ -99,11 +99,25 @@ class UncertaintySpec:
 
 @dataclass(frozen=True)
 class ReferenceSpec:
-    """Hover set point (NWU world, m) and initial state.  The vehicle starts at rest."""
+    """Hover set point (NWU world, m) and initial state.  The vehicle starts at rest.
+
+    ``speed_m_s`` > 0: the reference moves from where the vehicle is to the set point and then
+    through ``waypoints_m`` at that speed limit, accelerating and braking at ``accel_m_s2`` and
+    waiting ``dwell_s`` at each, smoothed at ``smoothing_rad_s`` (``control/reference.py``); 0: the
+    set point is held as a step.
+    ``start_on_ground``: the observers are held until the vehicle is airborne (take-off).
+    ``land``: after the last waypoint, descend at ``speed_m_s`` and touch down (landing)."""
 
     setpoint_m: tuple[float, float, float] = (0.0, 0.0, 1.0)
     initial_position_m: tuple[float, float, float] = (0.0, 0.0, 1.0)
     initial_euler_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    speed_m_s: float = _f(0.0, lo=0.0, hi=100.0)
+    accel_m_s2: float = _f(1.0, lo=0.0, lo_open=True, hi=100.0)
+    dwell_s: float = _f(0.0, lo=0.0)
+    smoothing_rad_s: float = _f(2.0, lo=0.0, lo_open=True, hi=1000.0)
+    waypoints_m: tuple[tuple[float, float, float], ...] = ()
+    start_on_ground: bool = False
+    land: bool = False
 
 
 @dataclass(frozen=True)
@@ -160,6 +174,37 @@ class ObserverSpec:
 
 
 @dataclass(frozen=True)
+class GroundSpec:
+    """A flat ground plane in the simulator (``sim_bridge/model.py``), off unless a scenario has one.
+
+    ``height_m``: the plane's height in the NWU world.  Contact is inelastic and sticking, as in
+    jMAVSim (see ``sim_bridge/model.py``): the vehicle cannot sink below the plane, and while the
+    rotors push less than its weight it rests with zero velocity and zero body rates."""
+
+    enabled: bool = False
+    height_m: float = _f(0.0, lo=-1.0e4, hi=1.0e4)
+
+
+@dataclass(frozen=True)
+class PeerSpec:
+    """Who the controller talks to and the peer's message conventions, as its sources state them
+    (the built-in profiles ``jmavsim`` and ``gazebo-iris`` cite them).  Read by the link; the
+    defaults are our own simulator's.
+
+    ``system_id`` 0: the peer takes its system id from the autopilot's (jMAVSim), so the controller
+    accepts the first HIL sender it hears.  ``hil_state_alt``: what HIL_STATE_QUATERNION.alt holds,
+    "msl" (mm above sea level, as common.xml says) or "ned-down" (1000 x the NED down coordinate,
+    jMAVSim).  ``needs_armed_heartbeat``: the peer applies controls only while the autopilot's
+    HEARTBEAT has MAV_MODE_FLAG_SAFETY_ARMED, and resets after ``heartbeat_timeout_s`` of silence."""
+
+    system_id: int = _f(1, lo=0, hi=255)
+    component_id: int = _f(200, lo=0, hi=255)
+    hil_state_alt: str = _f("msl", choices=("msl", "ned-down"))
+    needs_armed_heartbeat: bool = False
+    heartbeat_timeout_s: float = _f(0.0, lo=0.0)
+
+
+@dataclass(frozen=True)
 class Scenario:
     """Everything one run needs: what flies, what disturbs it, what measures it, what controls it."""
 
@@ -177,6 +222,14 @@ class Scenario:
     reference: ReferenceSpec = ReferenceSpec()
     controller: ControllerParams = ControllerParams()
     observers: ObserverSpec = ObserverSpec()
+    ground: GroundSpec = GroundSpec()
+    peer: PeerSpec = PeerSpec()
+
+    @property
+    def actuator(self) -> ActuatorMap:
+        """The actuator map of the scenario's [actuator] table (kept with the vehicle, so that every
+        codec call that is given the vehicle uses it)."""
+        return self.vehicle.actuator
 
     @property
     def dt_s(self) -> float:
@@ -214,8 +267,13 @@ _EXTRA_LIMITS = {
     ("VehicleParams", "omega_min_rad_s"): _rng(lo=-1.0e5),
     ("VehicleParams", "omega_max_rad_s"): _rng(lo=0.0, lo_open=True),
     ("VehicleParams", "motor_time_constant_s"): _rng(lo=0.0, lo_open=True),
+    ("ActuatorMap", "map"): _rng(choices=ACTUATOR_MAPS),
+    ("ActuatorMap", "omega_offset_rad_s"): _rng(lo=0.0),
+    ("ActuatorMap", "thrust_expo"): _rng(lo=0.0, hi=1.0),
     ("ControllerParams", "command_filter_omega_rad_s"): _rng(lo=0.0, lo_open=True),
     ("ControllerParams", "command_filter_zeta"): _rng(lo=0.0, lo_open=True),
+    ("ControllerParams", "command_filter_pole_ratio"): _rng(lo=0.0, lo_open=True, hi=1000.0),
+    ("ControllerParams", "abdob_input"): _rng(choices=("command", "attitude")),
     ("ControllerParams", "max_tilt_rad"): _rng(lo=0.0, lo_open=True, hi=1.5),
     ("ControllerParams", "mu_z_plus_g_min_m_s2"): _rng(lo=0.0, lo_open=True),
 }
@@ -309,10 +367,18 @@ def scenario_from_dict(data: dict, where: str = "<dict>") -> Scenario:
                 for axis in axes:
                     disturbance.setdefault(axis, terms)
         data["disturbance"] = disturbance
+    actuator = data.pop("actuator", None)
     scenario = _build(Scenario, data, "", where)
+    if actuator is not None:
+        # [actuator] is read at the top level and kept in the vehicle (params.VehicleParams.actuator).
+        if not isinstance(actuator, dict):
+            raise ConfigError(f"{where}: 'actuator' must be a table")
+        am = _build(ActuatorMap, actuator, "actuator", where, scenario.vehicle.actuator)
+        scenario = dataclasses.replace(scenario, vehicle=dataclasses.replace(scenario.vehicle, actuator=am))
     v = scenario.vehicle
     if v.omega_min_rad_s >= v.omega_max_rad_s:
         raise ConfigError(f"{where}: 'vehicle.omega_min_rad_s' must be below 'vehicle.omega_max_rad_s'")
+    _check_actuator(v, where)
     nyquist_hz = 0.5 * scenario.control_rate_hz
     for key in ("internal_model_harmonics_hz", "internal_model_blocked_hz"):
         for axis in AXES:
@@ -328,6 +394,29 @@ def scenario_from_dict(data: dict, where: str = "<dict>") -> Scenario:
             f"{where}: 'controller.mu_z_plus_g_min_m_s2' must be below 'controller.mu_z_plus_g_max_m_s2'"
         )
     return scenario
+
+
+def _check_actuator(v: VehicleParams, where: str) -> None:
+    """The actuator map's fields against the rotor range (params.ACTUATOR_MAPS)."""
+    am = v.actuator
+    if am.map == "speed-linear":
+        if am.omega_offset_rad_s > 0.0 and v.omega_min_rad_s < am.omega_offset_rad_s:
+            raise ConfigError(
+                f"{where}: 'vehicle.omega_min_rad_s' must be at least 'actuator.omega_offset_rad_s'"
+                f" ({am.omega_offset_rad_s:g} rad/s: the speed at c = 0), got {v.omega_min_rad_s:g}"
+            )
+        if am.omega_offset_rad_s >= v.omega_max_rad_s:
+            raise ConfigError(f"{where}: 'actuator.omega_offset_rad_s' must be in [0, vehicle.omega_max_rad_s)")
+    else:
+        if am.omega_offset_rad_s != 0.0:
+            raise ConfigError(f"{where}: 'actuator.omega_offset_rad_s' applies to map = 'speed-linear' only")
+        if am.map != "pwm" and am.thrust_expo != 0.0:
+            raise ConfigError(f"{where}: 'actuator.thrust_expo' applies to map = 'pwm' only")
+        if v.omega_min_rad_s < 0.0:
+            raise ConfigError(
+                f"{where}: 'vehicle.omega_min_rad_s' must be >= 0 with actuator map {am.map!r}"
+                " (only 'speed-linear' rotors are reversible)"
+            )
 
 
 def builtin_scenarios() -> list[str]:
@@ -359,7 +448,10 @@ __all__ = [
     "AXES",
     "OBSERVER_NAMES",
     "Axes6",
+    "ActuatorMap",
     "ConfigError",
+    "GroundSpec",
+    "PeerSpec",
     "ControllerParams",
     "DisturbanceSpec",
     "Gains",

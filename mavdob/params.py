@@ -37,6 +37,29 @@ ISA_SEA_LEVEL_TEMPERATURE_K = 288.15
 ISA_LAPSE_RATE_K_M = 0.0065
 
 
+# Actuator maps: how a normalised command c in HIL_ACTUATOR_CONTROLS becomes rotor thrust.  Every
+# map is written with an equivalent rotor speed w (thrust b w^2, drag d w^2, w_max at c = 1), so
+# the allocation of eq. (10) and the mixer stay the same; only c <-> w differs (airframe.py).
+#   speed-linear: w = w0 + c (w_max - w0), T = b w^2.  w0 = 0 is this project's own convention
+#     (c = w / w_max); w0 > 0 is the armed idle offset of the PX4 Gazebo motor plugin
+#     (PX4-SITL_gazebo-classic gazebo_mavlink_interface: (c + input_offset) * input_scaling
+#     + zero_position_armed, and gazebo_motor_model: thrust = motor_constant * w^2).
+#   thrust-linear: T = T_max c (jMAVSim src/me/drton/jmavsim/Rotor.java: getThrust() = w * fullThrust,
+#     w the control after a first-order lag).
+#   pwm: T / T_max = (1 - e) c + e c^2, the thrust curve that autopilots linearise (ArduPilot
+#     AP_MotorsMulticopter MOT_THST_EXPO, default 0.65; PX4 THR_MDL_FAC, the same quadratic).
+ACTUATOR_MAPS = ("speed-linear", "thrust-linear", "pwm")
+
+
+@dataclass(frozen=True)
+class ActuatorMap:
+    """The peer's c -> thrust convention (see ACTUATOR_MAPS above); the default is ours, c = w / w_max."""
+
+    map: str = "speed-linear"
+    omega_offset_rad_s: float = 0.0  # speed-linear: w at c = 0 (armed idle of the Gazebo plugin)
+    thrust_expo: float = 0.0  # pwm: e of (1 - e) c + e c^2
+
+
 @dataclass(frozen=True)
 class VehicleParams:
     """Rigid body and rotors.  Defaults: Table I of the paper plus the constants above."""
@@ -51,10 +74,14 @@ class VehicleParams:
     drag_factor_d: float = BRESCIANI_DRAG_FACTOR_D
     rotor_inertia_jt: float = BRESCIANI_ROTOR_INERTIA_JT
     frame: str = "plus"  # "plus": the paper's eq. (10); "x": PX4 quad-X
+    # frame "x" only: (forward, lateral) offset of every rotor from the centre (m) when the frame is
+    # not square; (0, 0): arm_length / sqrt(2) each (airframe.rotor_layout)
+    rotor_offsets_m: tuple[float, float] = (0.0, 0.0)
     omega_min_rad_s: float = -UNLIMITED_OMEGA_MAX_RAD_S  # < 0: reversible rotors, b w |w|
     omega_max_rad_s: float = UNLIMITED_OMEGA_MAX_RAD_S
     motor_lag: bool = False
     motor_time_constant_s: float = MOTOR_TIME_CONSTANT_S
+    actuator: ActuatorMap = field(default_factory=ActuatorMap)  # scenario table [actuator]
 
     @property
     def inertia_kg_m2(self) -> tuple[float, float, float]:
@@ -100,7 +127,8 @@ class ControllerParams:
     """Constants of the hierarchical controller that the paper does not give.
 
     ``command_filter_*``: the desired angles of eq. (31)-(32) pass through a critically damped
-    second-order filter whose states supply phi_d, dphi_d/dt and d2phi_d/dt2 for eq. (43)-(44).
+    second-order filter times a first-order pole (laws.CommandFilter) whose states supply phi_d,
+    dphi_d/dt and d2phi_d/dt2 for eq. (43)-(44).
     ERRATA.md: without these derivatives the x-theta and y-phi cascades are unstable with Table I
     gains, since the attitude loops are as slow as the position loops.
     ``mu_z_min/max``: bounds on mu_Z + g (m/s^2), so that eq. (30) cannot lose the sign of the
@@ -111,6 +139,17 @@ class ControllerParams:
     gains: Gains = field(default_factory=Gains)
     command_filter_omega_rad_s: float = 40.0
     command_filter_zeta: float = 1.0
+    # The command filter's third pole as a multiple of its w (laws.CommandFilter: it makes
+    # phi_d'' strictly proper).  Our choice, see the noise and stability notes there.
+    command_filter_pole_ratio: float = 4.0
+    # What the AbDOB of eq. (26) is told was applied.  "command": mu of eq. (28)-(29) as the
+    # paper has it, after the bounds and the tilt clamp, scaled by the thrust the mixer granted; its
+    # estimate then also holds the attitude loop's tracking error, which the position loop corrects
+    # (the paper scenario's x/y errors are 25x smaller so), but its loop closes around the tilt loop,
+    # and steps of metres diverge.  "attitude": the granted thrust along the body axis the vehicle
+    # has at the next sample, F_hat = Q[R (f - (0, 0, U1/m))]: the non-thrust forces alone
+    # (issue 7: 10 m steps fly with every observer).  Our choice per scenario.
+    abdob_input: str = "command"
     mu_z_plus_g_min_m_s2: float = 2.0
     mu_z_plus_g_max_m_s2: float = 30.0
     max_tilt_rad: float = 0.6

@@ -12,6 +12,7 @@ import math
 import numpy as np
 
 from mavdob._jit import assign, jit, preload
+from mavdob.airframe import omega_from_control
 from mavdob.config import Scenario
 from mavdob.signals import Measurement
 
@@ -54,14 +55,14 @@ def sample(x, omega_cmd, t_s, c, alloc, spin, waves, gains, normals, std, accel_
 class Simulator:
     def __init__(self, scenario: Scenario, rng: np.random.Generator):
         self.scenario = scenario
-        self.model = QuadrotorModel(scenario.vehicle)
+        self.model = QuadrotorModel(scenario.vehicle, scenario.ground)
         self.disturbance = PeriodicDisturbance(scenario.disturbance, scenario.vehicle)
         self.sensors = SensorModel(scenario.noise, scenario.vehicle.gravity_m_s2, rng)
         self.dt_s = scenario.dt_s
         self.substeps = scenario.physics_substeps
         self.step_count = 0
         ref = scenario.reference
-        self.state = self.model.hover_state(ref.initial_position_m, ref.initial_euler_rad)
+        self.state = self.model.initial_state(ref.initial_position_m, ref.initial_euler_rad)
         self.omega_cmd = self.state[12:16].copy()
         self._preload()
 
@@ -96,6 +97,11 @@ class Simulator:
                self.disturbance.gains, s.rng.standard_normal(15), s.std, s.accel_bias, s.gyro_bias, s.g, d, values)
         self.disturbance.keep(t, d)  # the log asks for D(t) next
         return measurement(t, values)
+
+    def step_controls(self, controls) -> None:
+        """Hold normalised commands c (HIL_ACTUATOR_CONTROLS) for one control period, turned into
+        rotor speeds by this vehicle's actuator map, which may be a peer's convention (airframe.py)."""
+        self.step(omega_from_control(controls, self.scenario.vehicle))
 
     def step(self, omega_cmd_rad_s) -> None:
         """Hold the rotor commands for one control period (the simulator's own disturbance)."""

@@ -154,13 +154,17 @@ def test_the_delay_margin_predicts_the_extra_delay_the_loop_tolerates(observer):
 def test_at_250_hz_the_analysis_says_which_observer_flies_and_the_flight_agrees():
     """The paper scenario at 250 Hz: the discretised proposed Q's loop has a pole outside the unit
     circle (1.12 measured), the internal model designed for that period does not; in flight the
-    proposed DOB diverges within half a second and internal-model holds."""
+    proposed DOB's roll runs away within half a second and internal-model holds.  (With the
+    command filter's third pole the vehicle no longer passes the 90 deg of DIVERGED_ANGLE_RAD in
+    3 s: roll 20 deg at 0.36 s, 77 deg at most, spinning in yaw and 38 m up when we ran it.)"""
     scenario = dataclasses.replace(PAPER, control_rate_hz=250.0, duration_s=3.0)
     proposed = analyse_axis(scenario, "proposed", "phi")
     internal = analyse_axis(scenario, "internal-model", "phi")
     assert proposed.max_pole_radius > 1.0 and proposed.noise_gain == float("inf")
     assert internal.max_pole_radius < 1.0 and max(internal.sensitivity) < 0.01
-    assert run_inprocess(scenario, "proposed").diverged_at_s is not None
+    unstable = run_inprocess(scenario, "proposed")
+    early = unstable.t_s <= 0.5
+    assert unstable.diverged_at_s is not None or np.degrees(np.abs(unstable.euler_rad[early, 0])).max() > 20.0
     flown = run_inprocess(scenario, "internal-model")
     assert flown.diverged_at_s is None
     assert np.degrees(np.sqrt(np.mean(flown.error[flown.t_s >= 2.0, 3] ** 2))) < 0.5

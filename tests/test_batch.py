@@ -19,7 +19,7 @@ from mavdob.studies import batch
 from mavdob.studies.experiment import error_metrics, run_compiled, run_inprocess, table2
 
 SERIES = ("t_s", "error", "position_m", "euler_rad", "euler_d_rad", "disturbance", "estimate", "omega_rad_s",
-          "saturated")
+          "saturated", "u_n")
 
 
 def short(name: str, duration_s: float, **changes):
@@ -29,9 +29,11 @@ def short(name: str, duration_s: float, **changes):
 @pytest.mark.parametrize(("scenario", "observer", "duration_s"), [
     ("paper", "proposed", 0.6),
     ("paper", "conventional-matched", 0.3),
-    ("realistic", "conventional", 0.6),  # rotor limits and motor lag: the mixer saturates
+    ("realistic", "proposed", 0.6),  # rotor limits and motor lag: the mixer saturates (first at step 55)
     ("px4x", "proposed", 0.3),
     ("paper", "none", 2.0),  # overturns at 1.47 s: the divergence step must agree too
+    ("steps", "proposed", 0.6),  # a moving reference: the errors are measured against the path flown
+    ("takeoff", "type2", 1.5),  # the ground, and observers held until airborne
 ])
 def test_compiled_loop_equals_the_python_loop_step_by_step(scenario, observer, duration_s):
     sc = short(scenario, duration_s)

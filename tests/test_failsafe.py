@@ -96,7 +96,19 @@ def test_controller_holds_then_fails_safe_then_recovers_when_state_is_lost(tmp_p
     ts = np.round((truth["t_usec"] - 1) / 1000.0)
     tilt_deg = np.degrees(np.abs(truth["euler_nwu"][:, :2])).max(axis=1)
     vz = truth["vel_nwu"][:, 2]
-    assert tilt_deg[(ts >= 1250) & (ts < 2200)].max() < 5.0  # level in the failsafe
+    # The hold flies the last command open loop for 0.2 s.  Its torques are one sample of the
+    # attitude law's output, whose standard deviation on this vehicle (proposed DOB, first second)
+    # is about 0.2 N m: the feed-forward I theta_d'' of the command filter and the observer's
+    # estimate of the 5-25 Hz disturbance at that instant (flown in process, the last fresh U3 is
+    # -0.33 N m, of which I theta_d'' -0.20 and -I tau_hat -0.12; here U2, U3 = -0.17, -0.30 N m).
+    # Held, a torque U on I = 0.09 kg m^2 tilts the vehicle by (U/I) T^2 / 2 (2.5 deg per
+    # 0.2 N m) and leaves it turning at (U/I) T, so the failsafe starts from the angle the hold left
+    # (here 5.3 deg of roll) and its level-attitude PD (critically damped at 10 rad/s) arrests the
+    # rate within about 0.1 s.  Bounds: the vehicle it was handed plus two such samples (2 deg +
+    # 2 x (2.5 deg + the rate's overshoot)) while it takes over, and level after three of its time
+    # constants (0.3 s), where (1 + 3) e^-3 = 0.2 of the entry tilt is left.
+    assert tilt_deg[(ts >= 1050) & (ts < 1550)].max() < 10.0  # the hold and the failsafe's entry
+    assert tilt_deg[(ts >= 1550) & (ts < 2200)].max() < 5.0  # level in the failsafe
     assert -0.6 < vz[(ts >= 1900) & (ts < 2200)].mean() < -0.4  # descending at 0.5 m/s
     assert tilt_deg[(ts >= 2200) & (ts < handover)].max() < 12.0  # braking: at most 0.2 rad
     assert np.linalg.norm(truth["vel_nwu"][ts == handover]) < 0.15  # stopped when the core takes over
@@ -337,7 +349,10 @@ def test_controller_restarted_mid_flight_brakes_and_recaptures_before_its_core_t
     """B's first state is about 1.5 m low and falling at 5 m/s: it brakes first (the failsafe, fresh
     state; it stops some 6 m low after about 4 s), hands over below 0.1 m/s with the set point where
     the vehicle stopped, and that set point climbs back at 0.05 m/s.  The same restart with a core
-    taking over at once diverges (17 m off within 2.7 s when we ran it)."""
+    taking over at once diverged (17 m off within 2.7 s) with the second-order command filter; with
+    the third-order one, which starts at the vehicle's attitude, it no longer diverges but throws
+    the vehicle 1.8 m sideways and is still moving at 1.7 m/s after 6 s (when we ran it), where the
+    recapture keeps it within 0.25 m horizontally."""
     b, truth = _restart_mid_flight(FailsafeParams(), 6000)
     b.close()  # the node's thread stopped: its record is complete
     rec, c = b.node.record_arrays(), b.node.counters
@@ -355,6 +370,7 @@ def test_controller_restarted_mid_flight_brakes_and_recaptures_before_its_core_t
     # the fresh core never sees a large error
     after = pos[handover:]
     assert np.abs(after[:, 0:2] - stop[0:2]).max() < 0.2
+    assert np.abs(pos[:, 0:2] - setpoint[0:2]).max() < 0.3  # horizontally, braking included
     assert np.all(np.abs(vel[handover:]) < 0.3)
     flown_s = (len(truth) - handover) * 1e-3
     climbed = after[-1, 2] - stop[2]
@@ -364,7 +380,7 @@ def test_controller_restarted_mid_flight_brakes_and_recaptures_before_its_core_t
     b, truth = _restart_mid_flight(FailsafeParams(takeover_offset_m=1e9, takeover_speed_m_s=1e9), 6000)
     b.close()
     assert b.node.counters.recapture_starts == 0 and b.node.counters.failsafe_entries == 0
-    assert np.abs(truth[:, 0:3] - b.scenario.reference.setpoint_m).max() > 3.0
+    assert np.abs(truth[:, 0:2] - b.scenario.reference.setpoint_m[0:2]).max() > 1.0
 
 
 # --------------------------------------------------------------------------------------------

@@ -82,7 +82,7 @@ def test_controller_laws(rng):
     cf = c.attitude.command_filter
     for _ in range(20):
         compare(controller.euler_rates, rng.uniform(-1.0, 1.0, 3), rng.normal(size=3))
-        compare(controller.command_filter_step, rng.normal(size=2), cf.coeffs, rng.normal(size=(2, 2)),
+        compare(controller.command_filter_step, rng.normal(size=2), rng.normal(size=2), cf.coeffs, rng.normal(size=(3, 2)),
                 bool(rng.integers(2)), np.empty((3, 2)))
         v = [rng.normal(size=3) for _ in range(6)]
         compare(controller.position_law, *v, c.position.constants, np.empty(3))
@@ -131,7 +131,7 @@ def test_core_step(rng, observer):
         sim.step(cmd.omega_rad_s)
     m = sim.measure()
     meas = (m.specific_force_body_m_s2, m.omega_body_rad_s, m.euler_rad, m.pos_world_m, m.vel_world_m_s)
-    outs = (np.empty(3), np.empty(3), np.empty(3), np.empty(4), np.empty(4), np.empty(4))
+    outs = (np.empty(3), np.empty(3), np.empty(3), np.empty(4), np.empty(4), np.empty(4), np.empty(3))
     compare(core.core_step, *meas, *c._kernel_args, False, *outs)
 
 
@@ -146,7 +146,7 @@ def test_compiled_closed_loop():
     for kernel in (batch.fly, batch.fly.py_func):
         v = batch.Vehicle(sc, "proposed", np.random.default_rng(2))
         rec = (np.empty((n, 16)), np.empty((n, 3)), np.empty((n, 6)), np.empty((n, 6)), np.empty((n, 4)),
-               np.zeros(n, dtype=bool))
+               np.zeros(n, dtype=bool), np.empty((n, 4)), np.empty((n, 3)))
         acc = np.zeros(batch.METRIC_SIZE)
         result = kernel(v.sim_args, v.state, v.omega_held, v.core._kernel_args, v.noise, v.setpoint, 0, n,
                         v.settle_step, acc, *rec)

@@ -12,12 +12,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mavdob._jit import assign, jit, preload
-from mavdob.config import ObserverSpec, Scenario
+from mavdob.config import ObserverSpec, ReferenceSpec, Scenario
 from mavdob.control.laws import AttitudeController, PositionController, attitude_law, command_filter_step, position_law
 from mavdob.control.filters import filter_step
 from mavdob.frames import rotation_zyx
 from mavdob.control.mixer import Mixer, mix
 from mavdob.control.observers import AccelerationDOB, VelocityDOB, filter_arrays
+from mavdob.control.reference import AIRBORNE, LANDED, reference_arrays, reference_step
 from mavdob.params import ControllerParams, VehicleParams
 from mavdob.signals import Measurement, RotorCommand, interpolate
 
@@ -30,6 +31,7 @@ class CoreTelemetry:
     tau_hat_rad_s2: np.ndarray = field(default_factory=lambda: np.zeros(3))
     euler_d_rad: np.ndarray = field(default_factory=lambda: np.zeros(3))
     u_demand: np.ndarray = field(default_factory=lambda: np.zeros(4))
+    pos_d_m: np.ndarray = field(default_factory=lambda: np.zeros(3))  # the reference flown (NWU)
     saturated: bool = False
 
 
@@ -44,11 +46,14 @@ class ControllerCore:
         observer: str,
         dt_s: float,
         setpoint_m=(0.0, 0.0, 1.0),
+        reference: ReferenceSpec | None = None,
     ):
         self.nominal = nominal
         self.observer = observer
         self.dt_s = dt_s
-        self.setpoint_m = np.array(setpoint_m, dtype=float)
+        self._setpoint_m = np.array(setpoint_m, dtype=float)
+        # The reference's constants and state (control/reference.py): a held set point by default.
+        self.reference_c, self.reference_state = reference_arrays(reference or ReferenceSpec(speed_m_s=0.0), dt_s)
         self.g = nominal.gravity_m_s2
         self.inertia = np.array(nominal.inertia_kg_m2)
         self.abdob = AccelerationDOB(observer, observers, dt_s)
@@ -64,15 +69,56 @@ class ControllerCore:
         # advances in place (so these references stay valid).
         cf = self.attitude.command_filter
         self._kernel_args = (
-            self.g, self.inertia, self.setpoint_m, self.position.constants, self.attitude.constants,
+            self.g, self.inertia, self._setpoint_m, self.reference_c, self.reference_state,
+            self.position.constants, self.attitude.constants,
             *filter_arrays(self.abdob, 3), *filter_arrays(self.vbdob, 6), cf.coeffs, cf.state,
             self.mixer.A, self.mixer.A_inv, self.mixer.w2_min, self.mixer.w2_max,
             self.mu_applied, self.ang_acc_applied,
         )
         # Loaded now, not at the first sample (see _jit.preload); on copies, so the state stays.
         scratch = [a.copy(order="K") if isinstance(a, np.ndarray) else a for a in self._kernel_args]
-        hover = (np.array([0.0, 0.0, self.g]), np.zeros(3), np.zeros(3), self.setpoint_m.copy(), np.zeros(3))
-        preload(core_step, *hover, *scratch, True, *(np.empty(n) for n in (3, 3, 3, 4, 4, 4)))
+        hover = (np.array([0.0, 0.0, self.g]), np.zeros(3), np.zeros(3), self._setpoint_m.copy(), np.zeros(3))
+        preload(core_step, *hover, *scratch, True, *(np.empty(n) for n in (3, 3, 3, 4, 4, 4, 3)))
+
+    @property
+    def setpoint_m(self) -> np.ndarray:
+        """The set point (NWU, m): the first target of the reference."""
+        return self._setpoint_m
+
+    @setpoint_m.setter
+    def setpoint_m(self, value) -> None:
+        # In place: the compiled core_step holds this array (in _kernel_args), not the attribute.
+        self._setpoint_m[:] = np.asarray(value, dtype=float)
+
+    def land_now(self, speed_m_s: float = 0.5, ground_height_m: float | None = None) -> None:
+        """Start the landing segment of control/reference.py from where the reference is now: down
+        at ``speed_m_s`` (m/s) to the ground, taken at ``ground_height_m`` (NWU z, m) or else at the
+        height of the first sample (a take-off from the ground).  For the node's --land-after."""
+        rc, rs = self.reference_c, self.reference_state
+        if not rs[0]:
+            raise RuntimeError("land_now before the first sample: the reference has not started")
+        if not rc[0] > 0.0:  # a held set point: start the path where the reference is
+            rc[0] = speed_m_s
+            rs[3:6] = rs[11:14] = rs[17:20]
+            rs[6:9] = rs[14:17] = 0.0
+        rc[0] = min(rc[0], speed_m_s)
+        rc[14] = 1.0
+        if ground_height_m is not None:
+            rs[10] = ground_height_m
+        rs[1] = rc[4] + 1.0  # the landing target (reference_step), past the last waypoint
+        rs[2] = 0.0
+
+    @property
+    def landed(self) -> bool:
+        """True once a landing has touched down (control/reference.py)."""
+        return bool(self.reference_state[9] == LANDED)
+
+    @property
+    def airborne(self) -> bool:
+        """False while a take-off waits on the ground with the observers held (control/reference.py)."""
+        if self.reference_state[0]:
+            return bool(self.reference_state[9] == AIRBORNE)
+        return not self.reference_c[5] > 0.0
 
     def ride_through(self, previous: Measurement, m: Measurement, lost: int) -> None:
         """Run the core through ``lost`` samples that never arrived between ``previous`` and ``m``.
@@ -101,67 +147,87 @@ class ControllerCore:
             observer,
             scenario.dt_s if dt_s is None else dt_s,
             scenario.reference.setpoint_m,
+            scenario.reference,
         )
 
     def update(self, m: Measurement) -> RotorCommand:
         """One control period: observers, position loop, attitude loop, mixer (``core_step``)."""
         cf = self.attitude.command_filter
         f_hat, tau_hat, euler_d = np.empty(3), np.empty(3), np.empty(3)
-        u_demand, omega, u_achieved = np.empty(4), np.empty(4), np.empty(4)
+        u_demand, omega, u_achieved, pos_d = np.empty(4), np.empty(4), np.empty(4), np.empty(3)
         f64 = np.asarray  # no copy for the float64 arrays that the sensors and the link produce
         saturated = core_step(
             f64(m.specific_force_body_m_s2, dtype=float), f64(m.omega_body_rad_s, dtype=float),
             f64(m.euler_rad, dtype=float), f64(m.pos_world_m, dtype=float), f64(m.vel_world_m_s, dtype=float),
-            *self._kernel_args, not cf.initialised, f_hat, tau_hat, euler_d, u_demand, omega, u_achieved,
+            *self._kernel_args, not cf.initialised, f_hat, tau_hat, euler_d, u_demand, omega, u_achieved, pos_d,
         )
         cf.initialised = True
         self.abdob.estimate_m_s2, self.vbdob.estimate_rad_s2 = f_hat, tau_hat
         t = self.telemetry
         t.f_hat_m_s2, t.tau_hat_rad_s2, t.euler_d_rad = f_hat, tau_hat, euler_d
         t.u_demand, t.saturated = u_demand, saturated
+        t.pos_d_m = pos_d
         return RotorCommand(omega_rad_s=omega, u_achieved=u_achieved, saturated=saturated)
 
 
 @jit
 def core_step(
     f_body, omega_body, euler, pos, vel,  # the measurement
-    g, inertia, setpoint, position_c, attitude_c, abdob_M, abdob_x, vbdob_M, vbdob_x, cf_coeffs, cf_state,
+    g, inertia, setpoint, ref_c, ref_s, position_c, attitude_c, abdob_M, abdob_x, vbdob_M, vbdob_x, cf_coeffs, cf_state,
     mix_A, mix_A_inv, w2_min, w2_max, mu_applied, ang_acc_applied, cf_initialise,  # the core (see __init__)
-    f_hat, tau_hat, euler_d, u_demand, omega_cmd, u_achieved,  # written
+    f_hat, tau_hat, euler_d, u_demand, omega_cmd, u_achieved, pos_d,  # written (pos_d: the reference flown)
 ) -> bool:
     """ControllerCore.update in compiled code: the same observers, laws and mixer that the classes
     call, in one call from Python.  Advances the filters' states and the applied commands in place;
-    returns True when the mixer cut the demand."""
+    returns True when the mixer cut the demand.  Writes the reference flown at this sample (p_d of
+    eq. (28), NWU, m: control/reference.py) to pos_d."""
     # The small vectors below share one scratch array (this runs every sample).
-    scratch = np.zeros(14)
-    dob_in, zero, mu, angles_d = scratch[0:6], scratch[6:9], scratch[9:12], scratch[12:14]
-    # Measured world acceleration from the specific force: a = R f + (0, 0, -g).
+    scratch = np.zeros(17)
+    dob_in, mu, angles_d, vel_d, acc_d = scratch[0:6], scratch[6:9], scratch[9:11], scratch[11:14], scratch[14:17]
     R = rotation_zyx(euler[0], euler[1], euler[2])
+    by_attitude = position_c[12] > 0.0  # ControllerParams.abdob_input == "attitude"
     for i in range(3):
-        a = 0.0  # (R f)_i summed as matvec sums it (the same rounding)
-        for j in range(3):
-            a += R[i, j] * f_body[j]
-        dob_in[i] = (a - g if i == 2 else a) - mu_applied[i]
-    filter_step(abdob_M, abdob_x, dob_in[0:3], f_hat)  # AbDOB, eq. (26)
-    for i in range(3):
-        dob_in[i], dob_in[3 + i] = omega_body[i], ang_acc_applied[i]
-    filter_step(vbdob_M, vbdob_x, dob_in, tau_hat)  # VbDOB, eq. (33)
+        a = 0.0  # (R v)_i summed as matvec sums it (the same rounding)
+        if by_attitude:  # specific force less the applied thrust per mass (0, 0, U1/m), into the world
+            for j in range(3):
+                a += R[i, j] * (f_body[j] - mu_applied[j])
+            dob_in[i] = a
+        else:  # measured world acceleration a = R f + (0, 0, -g), less the applied mu
+            for j in range(3):
+                a += R[i, j] * f_body[j]
+            dob_in[i] = (a - g if i == 2 else a) - mu_applied[i]
+    phase = reference_step(pos, vel, setpoint, ref_c, ref_s, pos_d, vel_d, acc_d)
+    if phase == AIRBORNE:  # the observers run
+        filter_step(abdob_M, abdob_x, dob_in[0:3], f_hat)  # AbDOB, eq. (26)
+        for i in range(3):
+            dob_in[i], dob_in[3 + i] = omega_body[i], ang_acc_applied[i]
+        filter_step(vbdob_M, vbdob_x, dob_in, tau_hat)  # VbDOB, eq. (33)
+    else:  # on the ground before take-off or after landing: held, no integration of its reaction
+        for i in range(3):
+            f_hat[i], tau_hat[i] = 0.0, 0.0
 
-    u1, phi_d, theta_d = position_law(pos, vel, setpoint, zero, zero, f_hat, position_c, mu)
+    u1, phi_d, theta_d = position_law(pos, vel, pos_d, vel_d, acc_d, f_hat, position_c, mu)
     desired = np.empty((3, 2))
     angles_d[0], angles_d[1] = phi_d, theta_d
-    command_filter_step(angles_d, cf_coeffs, cf_state, cf_initialise, desired)
+    command_filter_step(angles_d, euler[0:2], cf_coeffs, cf_state, cf_initialise, desired)
     u_demand[0] = u1
     attitude_law(euler, omega_body, desired, tau_hat, attitude_c, euler_d, u_demand[1:])
+    if phase == LANDED:  # on the ground: rotors to idle
+        for i in range(4):
+            u_demand[i] = 0.0
     saturated = mix(u_demand, mix_A, mix_A_inv, w2_min, w2_max, omega_cmd, u_achieved)
 
     # What was really applied, for the observers' next sample: the thrust the mixer granted
-    # scales mu's thrust vector; the torques it granted divided by the nominal inertia.
-    thrust_ratio = u_achieved[0] / u1
-    assign(mu_applied, mu)
-    mu_applied[2] += g
-    mu_applied *= thrust_ratio
-    mu_applied[2] -= g
+    # scales the thrust vector of mu (after the bounds: position_law), or, by attitude, acts along
+    # the body axis the vehicle has then; the torques it granted divided by the nominal inertia.
+    if by_attitude:
+        mu_applied[0], mu_applied[1], mu_applied[2] = 0.0, 0.0, u_achieved[0] / position_c[6]
+    else:
+        thrust_ratio = u_achieved[0] / u1
+        assign(mu_applied, mu)
+        mu_applied[2] += g
+        mu_applied *= thrust_ratio
+        mu_applied[2] -= g
     for i in range(3):
         ang_acc_applied[i] = u_achieved[1 + i] / inertia[i]
     return saturated

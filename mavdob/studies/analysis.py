@@ -162,15 +162,15 @@ def _tilt_plant(scenario: Scenario) -> control.StateSpace:
 
 def _command_filter(scenario: Scenario, u_name: str) -> control.StateSpace:
     """The command filter of laws.CommandFilter on tilt_d = mu / g: outputs the filtered tilt_d and
-    its first two derivatives (the second has a direct term from the input)."""
+    its first two derivatives, which are its three states (third order: no direct term)."""
     from mavdob.control.laws import CommandFilter
 
     c = scenario.controller
-    cf = CommandFilter(c.command_filter_omega_rad_s, c.command_filter_zeta, scenario.dt_s, 1)
+    cf = CommandFilter(c.command_filter_omega_rad_s, c.command_filter_zeta, scenario.dt_s, 1,
+                       c.command_filter_pole_ratio)
     g = scenario.vehicle.gravity_m_s2
-    C = np.array([[1.0, 0.0], [0.0, 1.0], [cf.A[1, 0], cf.A[1, 1]]])
-    D = np.array([[0.0], [0.0], [cf.B[1]]])
-    return control.ss(cf.Ad, cf.Bd.reshape(2, 1) / g, C, D / g, scenario.dt_s, inputs=u_name,
+    n = cf.Ad.shape[0]
+    return control.ss(cf.Ad, cf.Bd.reshape(n, 1) / g, np.eye(n), np.zeros((n, 1)), scenario.dt_s, inputs=u_name,
                       outputs=["tilt_d", "tilt_d_rate", "tilt_d_acc"])
 
 

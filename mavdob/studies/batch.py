@@ -13,7 +13,7 @@ One vehicle is described by three things (``vehicle``):
   - ``core``: the controller core's ``ControllerCore._kernel_args``, whatever that tuple holds: the
     loop passes it on to ``core_step`` as ``*core``, so an observer or a law that adds arguments
     there needs no change here (the layout core_step must keep: the five measured vectors first,
-    then ``*_kernel_args``, then the command filter's "initialise" flag, then the six outputs);
+    then ``*_kernel_args``, then the command filter's "initialise" flag, then the seven outputs);
   - ``noise``: the sensors' standard normals, (steps, 15), drawn before the run from the same numpy
     Generator in the same order as ``Simulator.measure`` draws them (one row of 15 per sample:
     ``rng.standard_normal((n, 15))`` is the same stream as n draws of 15).
@@ -63,27 +63,28 @@ FLYING, LEFT_HOVER, NOT_FINITE = 0, 1, 2
 
 @jit
 def fly(sim, state, omega_held, core, noise, setpoint, k0, k1, settle_step, acc, rec_state, rec_euler_d, rec_dist,
-        rec_est, rec_omega, rec_sat) -> tuple[int, int]:
+        rec_est, rec_omega, rec_sat, rec_u, rec_pos_d) -> tuple[int, int]:
     """Steps k0 .. k1-1 of one vehicle, exactly as run_inprocess flies them.
 
     sim = (dt_s, h_s, substeps, w_lo, w_hi, c, alloc, spin, waves, gains, std, accel_bias, gyro_bias, g)
     (``sim_tuple``); state (16) and omega_held (4) are the simulator's, advanced in place; core is
     ``ControllerCore._kernel_args``, advanced in place; noise row k is sample k's 15 normals.
     acc (METRIC_SIZE) accumulates the metrics; rec_* (rows per step, or 0 rows: not recorded) take
-    the run_inprocess series.  Returns (steps done so far, divergence code); on divergence at step k
+    the run_inprocess series (rec_u: the (U1..U4) the mixer granted; rec_pos_d: the reference flown,
+    against which the position errors are measured).  Returns (steps done so far, divergence code); on divergence at step k
     that step is recorded and counted, as run_inprocess does, and the run must not be resumed."""
     dt_s, h_s, substeps, w_lo, w_hi, c, alloc, spin, waves, gains, std, accel_bias, gyro_bias, g = sim
     record = rec_state.shape[0] > 0
     d, values, new_state = np.empty(6), np.empty(15), np.empty(N_STATE)
     f_hat, tau_hat, euler_d = np.empty(3), np.empty(3), np.empty(3)
-    u_demand, omega_cmd, u_achieved = np.empty(4), np.empty(4), np.empty(4)
+    u_demand, omega_cmd, u_achieved, pos_d = np.empty(4), np.empty(4), np.empty(4), np.empty(3)
     e = np.empty(6)
     rad_to_deg = 180.0 / math.pi
     for k in range(k0, k1):
         t = k * dt_s
         sample(state, omega_held, t, c, alloc, spin, waves, gains, noise[k], std, accel_bias, gyro_bias, g, d, values)
         saturated = core_step(values[0:3], values[3:6], values[6:9], values[9:12], values[12:15], *core, k == 0,
-                              f_hat, tau_hat, euler_d, u_demand, omega_cmd, u_achieved)
+                              f_hat, tau_hat, euler_d, u_demand, omega_cmd, u_achieved, pos_d)
         if record:
             assign(rec_state[k], state)
             assign(rec_euler_d[k], euler_d)
@@ -92,9 +93,11 @@ def fly(sim, state, omega_held, core, noise, setpoint, k0, k1, settle_step, acc,
             assign(rec_est[k, 3:6], tau_hat)
             assign(rec_omega[k], omega_cmd)
             rec_sat[k] = saturated
-        # Errors of eq. (22) and (34), as experiment.error_vector computes them
+            assign(rec_u[k], u_achieved)
+            assign(rec_pos_d[k], pos_d)
+        # Errors of eq. (22) and (34) against the reference flown, as experiment.error_vector computes them
         for i in range(3):
-            e[i] = setpoint[i] - state[i]
+            e[i] = pos_d[i] - state[i]
             e[3 + i] = euler_d[i] - state[6 + i]
         e[5] = (e[5] + math.pi) % (2 * math.pi) - math.pi
         for i in range(3, 6):
@@ -138,7 +141,7 @@ def fly_batch(sims, states, omegas, cores, noises, noise_index, setpoints, k0, k
         if codes[b] != FLYING:
             continue
         done, code = fly(sims[b], states[b], omegas[b], cores[b], noises[noise_index[b]], setpoints[b], k0, k1,
-                         settle_steps[b], accs[b], r16, r3, r6, r6, r4, rsat)
+                         settle_steps[b], accs[b], r16, r3, r6, r6, r4, rsat, r4, r3)
         steps[b], codes[b] = done, code
 
 

@@ -60,6 +60,7 @@ class RunResult:
     estimate: np.ndarray  # (N, 6) F_hat, tau_hat
     omega_rad_s: np.ndarray  # (N, 4) rotor commands
     saturated: np.ndarray  # (N,) bool
+    u_n: np.ndarray | None = None  # (N, 4) (U1 [N], U2..U4 [N m]) the rotor commands give, eq. (10)
     diverged_at_s: float | None = None
     notes: list[str] = field(default_factory=list)
 
@@ -103,7 +104,7 @@ def run_inprocess(scenario: Scenario, observer: str, seed: int | None = None,
     n = scenario.steps
     # One row per sample; the errors are computed from the states after the run.
     rec = _series(n)
-    states, euler_d, dist, est, omega, sat = rec
+    states, euler_d, dist, est, omega, sat, u, pos_d = rec
     setpoint = tuple(float(c) for c in scenario.reference.setpoint_m)
     diverged = None
     pending: list = []
@@ -120,7 +121,7 @@ def run_inprocess(scenario: Scenario, observer: str, seed: int | None = None,
         state = sim.state
         states[k], euler_d[k], dist[k] = state, tel.euler_d_rad, sim.disturbance(t)
         est[k, 0:3], est[k, 3:6] = tel.f_hat_m_s2, tel.tau_hat_rad_s2
-        omega[k], sat[k] = cmd.omega_rad_s, cmd.saturated
+        omega[k], sat[k], u[k], pos_d[k] = cmd.omega_rad_s, cmd.saturated, cmd.u_achieved, tel.pos_d_m
         if left_hover(setpoint, state):
             diverged = t
             break
@@ -148,20 +149,20 @@ def run_compiled(scenario: Scenario, observer: str, seed: int | None = None) -> 
 
 def _series(n: int) -> tuple[np.ndarray, ...]:
     """Empty run records: states (n, 16), desired angles (n, 3), disturbance (n, 6), estimates (n, 6),
-    rotor commands (n, 4), saturated (n)."""
-    return np.zeros((n, 16)), np.zeros((n, 3)), np.zeros((n, 6)), np.zeros((n, 6)), np.zeros((n, 4)), np.zeros(n, dtype=bool)
+    rotor commands (n, 4), saturated (n), (U1..U4) granted (n, 4), the reference flown (n, 3)."""
+    return (np.zeros((n, 16)), np.zeros((n, 3)), np.zeros((n, 6)), np.zeros((n, 6)), np.zeros((n, 4)),
+            np.zeros(n, dtype=bool), np.zeros((n, 4)), np.zeros((n, 3)))
 
 
 def _result(scenario: Scenario, observer: str, rec, m: int, diverged: float | None) -> RunResult:
     """The RunResult of the first m samples of the records ``rec`` (see ``_series``)."""
-    states, euler_d, dist, est, omega, sat = rec
-    setpoint = tuple(float(c) for c in scenario.reference.setpoint_m)
+    states, euler_d, dist, est, omega, sat, u, pos_d = rec
     return RunResult(
         scenario=scenario.name,
         observer=observer,
         dt_s=scenario.dt_s,
         t_s=np.arange(m) * scenario.dt_s,
-        error=error_vector(setpoint, states[:m], euler_d[:m]),
+        error=error_vector(pos_d[:m], states[:m], euler_d[:m]),  # against the reference as flown
         position_m=states[:m, 0:3],
         euler_rad=states[:m, 6:9],
         euler_d_rad=euler_d[:m],
@@ -169,6 +170,7 @@ def _result(scenario: Scenario, observer: str, rec, m: int, diverged: float | No
         estimate=est[:m],
         omega_rad_s=omega[:m],
         saturated=sat[:m],
+        u_n=u[:m],
         diverged_at_s=diverged,
     )
 
@@ -201,14 +203,30 @@ def summarize_errors(t_s, error, saturated, settle_time_s: float, diverged_at_s:
     return out
 
 
+def effort_metrics(omega_rad_s: np.ndarray, u_n: np.ndarray | None) -> dict[str, float]:
+    """Actuator cost over the run: the rotor speed range commanded (rad/s) and the RMS of each of
+    U1 [N], U2..U4 [N m] about zero (the paper's argument for its DOB is noise and actuator cost)."""
+    out = {"omega_min_rad_s": float(omega_rad_s.min()), "omega_max_rad_s": float(omega_rad_s.max())}
+    if u_n is not None:
+        rms = np.sqrt(np.mean(u_n**2, axis=0))
+        out.update(rms_u1_n=float(rms[0]), rms_u2_nm=float(rms[1]), rms_u3_nm=float(rms[2]), rms_u4_nm=float(rms[3]))
+    return out
+
+
+EFFORT_KEYS = ("omega_min_rad_s", "omega_max_rad_s", "rms_u1_n", "rms_u2_nm", "rms_u3_nm", "rms_u4_nm")
+
+
 def summarize(result: RunResult, settle_time_s: float, quiet: RunResult | None = None) -> dict:
     """Table II entries of one in-process run (see ``summarize_errors``), and the RMS of the attitude
     angles themselves after the settling time (rms_<angle>_motion_deg_settled).  With ``quiet``, the same
     scenario and seed flown without the disturbance, also the noise of each disturbance estimate:
     its standard deviation there over t >= settle_time_s, under noise_<axis>_<unit> (the sensor
     noise the observer feeds into the control; with the disturbance on, the estimate also holds
-    the couplings' responses, which are not noise)."""
+    the couplings' responses, which are not noise).  And the effort columns (``effort_metrics``)
+    beside saturated_fraction."""
     out = summarize_errors(result.t_s, result.error, result.saturated, settle_time_s, result.diverged_at_s)
+    if result.omega_rad_s.size:
+        out.update(effort_metrics(result.omega_rad_s, result.u_n))
     if out["status"] != "diverged":
         # How much the vehicle itself moves (the error rows measure tracking of the desired angles).
         sel = result.t_s >= settle_time_s
@@ -266,6 +284,9 @@ def format_table2(table: dict, paper: bool = True) -> str:
         row += [_cell(table["observers"][o], key) for o in observers]
         row += [_cell(table["observers"][o], key + "_settled") for o in observers]
         rows.append(row)
+    for key in EFFORT_KEYS + ("saturated_fraction",):
+        cells = [f"{table['observers'][o][key]:.4g}" if key in table["observers"][o] else "-" for o in observers]
+        rows.append([key] + (["", ""] if paper else []) + cells + [""] * len(observers))
     # Settled-only rows, in the settled columns: the attitude motion and the estimates' noise.
     settled_rows = [(f"rms_{a}_motion_deg_settled", f"RMS {a} itself (deg)") for a in ("phi", "theta", "psi")]
     settled_rows += [(f"noise_{axis}_{unit}", f"noise {'F' if unit == 'm_s2' else 'tau'}_hat_{axis} "
