@@ -6,6 +6,8 @@ import sys
 
 import pytest
 
+from mavdob.commands import cli
+
 
 def test_entry_point_imports_what_it_uses():
     # The console script does 'from mavdob.commands.cli import main'; nothing else has imported
@@ -13,7 +15,7 @@ def test_entry_point_imports_what_it_uses():
     code = "import sys; from mavdob.commands.cli import main; sys.exit(main(['--help']))"
     out = subprocess.run([sys.executable, "-I", "-c", code], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
-    for command in ("table2", "fly", "controller", "replay", "proxy", "robustness", "fuzz"):
+    for command in cli.COMMANDS:
         assert command in out.stdout
 
 
@@ -32,7 +34,7 @@ def test_the_command_table_repeats_each_commands_own_help():
     modules; they must say what the modules say."""
     import importlib
 
-    from mavdob.commands import cli, fuzz
+    from mavdob.commands import fuzz
     from mavdob.studies import fuzz as fuzz_study
 
     for name, (module_name, help_line) in cli.COMMANDS.items():
@@ -40,11 +42,10 @@ def test_the_command_table_repeats_each_commands_own_help():
     assert (fuzz.KINDS, fuzz.TARGETS) == (fuzz_study.KINDS, fuzz_study.TARGETS)
 
 
-HEAVY = ("numpy", "scipy", "numba", "pymavlink", "matplotlib")
+HEAVY = ("numpy", "scipy", "numba", "pymavlink", "matplotlib", "control", "dask", "distributed", "pyarrow", "pyulog")
 
 
-@pytest.mark.parametrize("argv", [["--help"], *([c, "--help"] for c in
-                                  ("table2", "controller", "fly", "replay", "proxy", "fuzz", "robustness")), "sim"])
+@pytest.mark.parametrize("argv", [["--help"], *([c, "--help"] for c in cli.COMMANDS), "sim"])
 def test_help_loads_no_numerics_and_no_mavlink(argv):
     """What makes ``--help`` fast (well under 0.5 s; timed in tools/bench_startup.py, not here):
     it imports none of the heavy packages."""
