@@ -32,6 +32,7 @@ from pathlib import Path
 
 from mavdob.link.readiness import wait_ready
 from mavdob.studies.experiment import ERROR_CHANNELS
+from mavdob.studies.fly import free_udp_port
 
 from mavdob.studies.robustness_cases import (  # noqa: F401  (the cases are part of this module's interface)
     BURST_FAULTS, CASES, DEFAULT_CASES, HOVER_MAX_LOSS, HOVER_RATIO, JITTER_FAULTS, Case, parse_cases,
@@ -42,12 +43,6 @@ from mavdob.studies.robustness_cases import (  # noqa: F401  (the cases are part
 STOP_TIMEOUT_S = 10.0  # SIGTERM -> SIGKILL
 SIM_HANG_FACTOR = 3.0  # real time: the simulator may run this much slower than the wall clock...
 SIM_HANG_MARGIN_S = 60.0  # ...plus this, before we call it hung
-
-
-def free_udp_port() -> int:
-    from mavdob.studies.fly import free_udp_port as _free
-
-    return _free()
 
 
 def _stop(proc: subprocess.Popen, timeout_s: float = STOP_TIMEOUT_S) -> tuple[int, bool]:
