@@ -16,8 +16,12 @@ datagrams; and a port already taken is refused at start-up (``PortInUse``).
 
 ``Receiver`` is each process's single way in.  It reads raw datagrams (UDP) or stream chunks (TCP)
 from the connection's socket and passes them through the process's ``guard.InboundGuard``.
-Only accepted messages come out, and they go to pymavlink's ``post_message`` (its bookkeeping
-and our --tlog hook).  It also decides which address a listening (udpin:) end answers: the sender
+Only accepted messages come out, and each is posted to the connection's ``message_hooks`` (our
+--tlog hook), in the order received: at once, or, with ``defer_posts``, when the process says so
+(``post``), so that the controller writes its tlog after its answer is out, not before.  pymavlink's
+``mavfile.post_message`` is not called: its bookkeeping (per-system message tables, packet-loss
+counts, flight modes, parameters) serves mavutil's own readers, and nothing of ours reads it.  It
+also decides which address a listening (udpin:) end answers: the sender
 of the last *accepted* message of the types that steer it (``guard.Profile.answer_to``).
 pymavlink alone would add every sender to its client list and
 send to all of them.  A udpout: end takes datagrams only from the address it was told to use
@@ -79,19 +83,37 @@ def send_frames(conn: Any, msgs: list, one_per_datagram: bool = False) -> None:
     callback (the --tlog hook) runs once the datagram is out: after the send, not before it.
     one_per_datagram: ``conn.mav.send`` per message instead, one datagram each, for a peer that
     takes only one frame per datagram."""
-    mav = conn.mav
     if one_per_datagram:
         for msg in msgs:
-            mav.send(msg)
+            conn.mav.send(msg)
         return
-    frames = []
-    for msg in msgs:
-        frames.append(msg.pack(mav))
+    write_frames(conn, msgs)
+    sent(conn, msgs)
+
+
+def write_frames(conn: Any, msgs: list) -> None:
+    """``send_frames`` up to the write: pack (pymavlink: framing, CRC, sequence, signature), one
+    write, pymavlink's sequence and totals; the send callback is left to ``sent``, to be run when
+    the caller has nothing more urgent to do (the controller: once its answer is out)."""
+    mav = conn.mav
+    if len(msgs) == 1:  # the controller's answer: no join
+        buf = msgs[0].pack(mav)
         mav.seq = (mav.seq + 1) % 256
-    buf = b"".join(frames)
-    conn.write(buf)
-    mav.total_packets_sent += len(frames)
+    else:
+        frames = []
+        for msg in msgs:
+            frames.append(msg.pack(mav))
+            mav.seq = (mav.seq + 1) % 256
+        buf = b"".join(frames)
+    mav.file.write(buf)  # as MAVLink.send writes: the connection itself (mavutil), or a capture's stand-in
+    mav.total_packets_sent += len(msgs)
     mav.total_bytes_sent += len(buf)
+
+
+def sent(conn: Any, msgs: list) -> None:
+    """pymavlink's send callback (the --tlog hook) for messages written with ``write_frames``, as
+    ``MAVLink.send`` runs it after its write."""
+    mav = conn.mav
     callback = mav.send_callback
     if callback is not None and mav.send_callback_args is not None and mav.send_callback_kwargs is not None:
         for msg in msgs:
@@ -241,11 +263,13 @@ class Receiver:
     poll.  It raises LinkClosed when a TCP peer has closed the connection.
     """
 
-    def __init__(self, conn: Any, guard: Any, clock=time.monotonic):
+    def __init__(self, conn: Any, guard: Any, clock=time.monotonic, defer_posts: bool = False):
         self.conn = conn
         self.guard = guard
         self.clock = clock
         self.pending: collections.deque = collections.deque()
+        self.defer_posts = defer_posts
+        self.unposted: list = []  # defer_posts: accepted messages whose hooks have not run yet, in order
         self.udp = hasattr(conn, "udp_server")
         self.listening = bool(getattr(conn, "udp_server", False))
         self.peer_address: tuple | None = None  # udpin: where answers go (see _adopt)
@@ -258,6 +282,29 @@ class Receiver:
             self._read(timeout_s)
         while self.pending:
             yield self.pending.popleft()
+
+    def post(self, upto: Any = None) -> None:
+        """defer_posts: run the message hooks of the accepted messages not posted yet, in the order
+        received: all of them, or those up to and including ``upto`` (a message this Receiver gave)."""
+        msgs = self.unposted
+        if not msgs:
+            return
+        n = len(msgs)
+        if upto is not None:
+            for i, m in enumerate(msgs):
+                if m is upto:
+                    n = i + 1
+                    break
+        done = msgs[:n]
+        del msgs[:n]
+        _post(self.conn, done)
+
+    def _accepted(self, msgs: list) -> None:
+        if self.defer_posts:
+            self.unposted.extend(msgs)
+        else:
+            _post(self.conn, msgs)
+        self.pending.extend(msgs)
 
     def _read(self, timeout_s: float) -> None:
         conn = self.conn
@@ -306,9 +353,7 @@ class Receiver:
             if msgs:
                 if self.listening and (self.peer_address is None or msgs[-1].get_type() in self.answer_to):
                     self._adopt(addr)
-                for m in msgs:
-                    conn.post_message(m)
-                self.pending.extend(msgs)
+                self._accepted(msgs)
                 # Hand them over now: in lockstep this datagram is the one the process waits for, and
                 # another read would only find the socket empty (a syscall and an exception).  What
                 # else has arrived is read at the next poll, whose select returns at once.
@@ -342,11 +387,18 @@ class Receiver:
             if isinstance(data, str):  # mavtcpin returns '' before a connection is accepted
                 data = data.encode("latin-1")
             msgs = guard.feed(bytes(data), self.clock(), datagram=False)
-            for m in msgs:
-                conn.post_message(m)
-            self.pending.extend(msgs)
+            self._accepted(msgs)
             if _stream_socket(conn) is None:
                 return
+
+
+def _post(conn: Any, msgs: list) -> None:
+    """The connection's message hooks (``conn.message_hooks``: the --tlog recorder), per message."""
+    hooks = conn.message_hooks
+    if hooks:
+        for m in msgs:
+            for hook in hooks:
+                hook(conn, m)
 
 
 def load_link_key(args, log) -> bytes | None:

@@ -62,7 +62,7 @@ import numpy as np
 
 from mavdob.link import codec
 from mavdob.config import Scenario
-from mavdob.link.connection import LinkClosed, Receiver, peer_known
+from mavdob.link.connection import LinkClosed, Receiver, peer_known, sent, write_frames
 from mavdob.control.core import ControllerCore
 from mavdob.control import supervisor as sv
 from mavdob.control.failsafe import FailsafeParams
@@ -187,6 +187,8 @@ class ControllerNode:
         self.last_rx_wall: float | None = None
         # Record: one row per distinct sample answered
         self.record = NodeRecord(scenario.controller.yaw_setpoint_rad)
+        self.receiver: Receiver | None = None  # run's; it holds the tlog records of what came in until _logged
+        self._unlogged: list = []  # answers sent whose tlog records wait for _logged
 
     # -- set-up --------------------------------------------------------------------------------
     def _make_core(self, dt_us: int) -> None:
@@ -289,6 +291,7 @@ class ControllerNode:
             # a repeated sample (re-sent, or duplicated on the way): the same answer again
             c.duplicates += 1
             self._reply(t, self.answers[t])
+            self._logged(msg)
             return
         if self.last_sample_usec is not None and t < self.last_sample_usec:
             # older than the newest sample and never seen (reordered on the way): answered, so that
@@ -296,6 +299,7 @@ class ControllerNode:
             # guard drops such samples as time_backwards; a replayed capture may still hold them.)
             c.out_of_order += 1
             self._reply(t, self.last_omega)
+            self._logged(msg)
             return
         previous = self.last_sample_usec
         self.last_sample_usec = t
@@ -314,6 +318,7 @@ class ControllerNode:
 
         omega, updated, saturated = self.hover_omega, False, False
         telemetry = None
+        disarmed = False
         if not self.arming.armed:
             omega = self.idle_omega
             mode = self.supervisor.mode
@@ -338,11 +343,10 @@ class ControllerNode:
                 self.last_normal = (t, m)
                 omega, updated, saturated = cmd.omega_rad_s, True, bool(cmd.saturated)
                 telemetry = self.core.telemetry
-                if self.arming.after_update(self.core, t, self.first_sample_usec):
-                    self._send_heartbeat()  # disarmed: say so at once
+                # before the answer, which says whether the vehicle is armed; its HEARTBEAT after it
+                disarmed = self.arming.after_update(self.core, t, self.first_sample_usec)
                 c.core_updates += 1
                 c.saturated += int(saturated)
-                self.last_normal_omega = np.array(omega, dtype=float)
             elif mode == MODE_STARTUP:
                 c.hover_replies_no_state += 1
             elif mode == MODE_HOLD:
@@ -353,6 +357,14 @@ class ControllerNode:
                 omega = decision.omega_rad_s
                 c.failsafe_samples += 1
 
+        # The answer first: the simulator waits for it (lockstep), and what follows, which does not
+        # change it, then runs while the simulator steps on the other core.
+        self._reply(t, omega)
+        self._logged(msg)
+        if updated:
+            self.last_normal_omega = np.array(omega, dtype=float)
+        if disarmed:
+            self._send_heartbeat()  # disarmed: say so at once
         if self.next_heartbeat_usec is None or t >= self.next_heartbeat_usec:
             self._send_heartbeat()
             self.next_heartbeat_usec = t + HEARTBEAT_PERIOD_US
@@ -360,7 +372,6 @@ class ControllerNode:
         self.answers[t] = self.last_omega
         if len(self.answers) > ANSWER_MEMORY:
             del self.answers[next(iter(self.answers))]  # dicts keep insertion order: the oldest
-        self._reply(t, self.last_omega)
         self.record.add(t, telemetry, self.last_omega, updated, saturated, mode, self.counters.session_resets)
 
     # -- failsafe --------------------------------------------------------------------------------
@@ -449,8 +460,20 @@ class ControllerNode:
             self.request.reset()
 
     def _reply(self, t_usec: int, omega: np.ndarray) -> None:
-        self.conn.mav.send(codec.encode_actuator_controls(t_usec, omega, self.vehicle, armed=self.arming.armed, lockstep=True))
+        """Pack and send the answer (pymavlink: CRC, signature); its --tlog record waits for ``_logged``."""
+        msg = codec.encode_actuator_controls(t_usec, omega, self.vehicle, armed=self.arming.armed, lockstep=True)
+        write_frames(self.conn, [msg])
+        self._unlogged.append(msg)
         self.counters.replies += 1
+
+    def _logged(self, sample: Any) -> None:
+        """After the answer: the --tlog records of what came in up to ``sample`` and of the answer,
+        in the order they crossed the link (received, then sent)."""
+        if self.receiver is not None:
+            self.receiver.post(upto=sample)
+        if self._unlogged:
+            sent(self.conn, self._unlogged)
+            self._unlogged.clear()
 
     # -- the loop ------------------------------------------------------------------------------
     def run(self, max_runtime_s: float | None = None, link_timeout_s: float = 5.0) -> str:
@@ -464,7 +487,7 @@ class ControllerNode:
         """
         start = time.monotonic()
         self.start_wall = start
-        receiver = Receiver(self.conn, self.guard)
+        receiver = self.receiver = Receiver(self.conn, self.guard, defer_posts=True)
         ticker = StatusTicker(self.status_every_s, self.log, self.status_line)
         while True:
             now = time.monotonic()
@@ -483,6 +506,7 @@ class ControllerNode:
             try:
                 for msg in receiver.poll(0.1):
                     self.deliver(msg)
+                receiver.post()  # the tlog records of what no answer followed
             except LinkClosed as exc:
                 self.log(str(exc))
                 self.exit_reason = "link-closed"
