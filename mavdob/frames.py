@@ -38,6 +38,21 @@ def euler_nwu_to_ned(euler_rad) -> np.ndarray:
 euler_ned_to_nwu = euler_nwu_to_ned
 
 
+def flip_yz_pair(x0: float, y0: float, z0: float, x1: float, y1: float, z1: float) -> np.ndarray:
+    """flip_yz of two vectors in one array operation: (x0, -y0, -z0, x1, -y1, -z1), float64; its
+    slices [0:3] and [3:6] are the two vectors (HIL_SENSOR's accelerometer and gyro, per sample).
+    The same numbers as two flip_yz calls (negation is exact)."""
+    return np.array((x0, -y0, -z0, x1, -y1, -z1))
+
+
+def ned_state_to_nwu(roll: float, pitch: float, yaw: float, p: float, q: float, r: float,
+                     x: float, y: float, z: float, vx: float, vy: float, vz: float) -> np.ndarray:
+    """ATTITUDE + LOCAL_POSITION_NED's four vectors (Euler angles of FRD in NED, FRD rates, NED
+    position, NED velocity) in the paper's frames, in one array operation: slices [0:3]
+    (euler_ned_to_nwu), [3:6], [6:9], [9:12] (flip_yz), the same numbers as those calls give."""
+    return np.array((roll, -pitch, (math.pi - yaw) % _TWO_PI - math.pi, p, -q, -r, x, -y, -z, vx, -vy, -vz))
+
+
 @jit
 def wrap_pi(angle_rad: float) -> float:
     """Wrap an angle (or an array of angles) to [-pi, pi)."""

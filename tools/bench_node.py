@@ -68,7 +68,15 @@ def worker(tree: Path, steps: int, signed: bool, tlog: bool, workdir: Path) -> d
         writer = TlogWriter(workdir / f"ctl-{os.getpid()}.tlog")
         record_connection(ctl, writer)
     sim = Simulator(scenario, np.random.default_rng(1))
-    receiver = Receiver(ctl, guard)
+    if hasattr(node, "serve_once"):  # the node's own read (its tlog records after the answer)
+        node.open_receiver()
+        serve = node.serve_once
+    else:  # a tree from before it: run's loop as it was
+        receiver = Receiver(ctl, guard)
+
+        def serve(timeout_s):
+            for msg in receiver.poll(timeout_s):
+                node.deliver(msg)
     clock = time.perf_counter_ns
     stamp = [0]
     sock = ctl.port
@@ -99,8 +107,7 @@ def worker(tree: Path, steps: int, signed: bool, tlog: bool, workdir: Path) -> d
             sample_frames = [bytes(x.get_msgbuf()) for x in msgs]
         stamp[0] = 0
         t0 = clock()
-        for msg in receiver.poll(1.0):
-            node.deliver(msg)
+        serve(1.0)
         t1 = clock()
         if stamp[0] == 0:
             raise RuntimeError(f"no reply at step {k}")

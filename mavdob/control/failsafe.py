@@ -175,6 +175,8 @@ def setpoint_toward(setpoint_m, target_m, step_m: float) -> np.ndarray:
     the period per sample."""
     target = np.asarray(target_m, dtype=float)
     sp = np.asarray(setpoint_m, dtype=float)
+    if sp.tolist() == target.tolist():  # there already (every sample but a return's): no arithmetic
+        return sp
     gap = target - sp
     dist = math.sqrt(float(gap @ gap))  # np.linalg.norm costs more than the rest: this runs every sample
     if dist == 0.0:

@@ -46,6 +46,8 @@ from mavdob.frames import (
     euler_ned_to_nwu,
     euler_nwu_to_ned,
     flip_yz,
+    flip_yz_pair,
+    ned_state_to_nwu,
     quaternion_from_euler,
     rotation_zyx,
 )
@@ -168,11 +170,13 @@ def encode_actuator_controls(
     time_usec: int, omega_rad_s, vehicle: VehicleParams, armed: bool = True, lockstep: bool = True
 ) -> mavlink2.MAVLink_hil_actuator_controls_message:
     """HIL_ACTUATOR_CONTROLS answering the sample ``time_usec``: controls[0..3] = rotors 1..4."""
-    controls = [0.0] * N_CONTROLS
-    controls[0:4] = omega_to_control(omega_rad_s, vehicle).tolist()
+    controls = omega_to_control(omega_rad_s, vehicle).tolist() + _UNUSED_CONTROLS
     mode = MAV_MODE_FLAG_HIL_ENABLED | (MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
     flags = HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP if lockstep else 0
     return mavlink2.MAVLink_hil_actuator_controls_message(int(time_usec), controls, mode, flags)
+
+
+_UNUSED_CONTROLS = [0.0] * (N_CONTROLS - 4)  # controls[4:16]: no actuator of ours
 
 
 def decode_actuator_controls(msg, vehicle: VehicleParams) -> ActuatorCommand:
@@ -251,13 +255,10 @@ class ImuSample:
 
 
 def decode_hil_sensor(msg) -> ImuSample:
-    """HIL_SENSOR -> FLU accelerometer and gyro (frames.flip_yz), and the other fields as sent."""
-    return ImuSample(
-        time_usec=int(msg.time_usec),
-        specific_force_flu_m_s2=flip_yz((msg.xacc, msg.yacc, msg.zacc)),
-        omega_flu_rad_s=flip_yz((msg.xgyro, msg.ygyro, msg.zgyro)),
-        msg=msg,
-    )
+    """HIL_SENSOR -> FLU accelerometer and gyro (frames.flip_yz, both in one operation: this runs
+    on the controller's way to every answer), and the other fields as sent."""
+    v = flip_yz_pair(msg.xacc, msg.yacc, msg.zacc, msg.xgyro, msg.ygyro, msg.zgyro)
+    return ImuSample(int(msg.time_usec), v[0:3], v[3:6], msg)
 
 
 # --------------------------------------------------------------------------------------------
@@ -425,11 +426,13 @@ def measurement_from(imu: ImuSample, state: StateSample) -> Measurement:
 
 
 def state_from_attitude_position(attitude_msg, position_msg) -> StateSample:
-    """ATTITUDE + LOCAL_POSITION_NED -> StateSample, stamped with the older of the two (ms -> µs)."""
-    euler, omega = decode_attitude(attitude_msg)
-    pos, vel = decode_local_position_ned(position_msg)
-    t_ms = min(int(attitude_msg.time_boot_ms), int(position_msg.time_boot_ms))
-    return StateSample(t_ms * 1000, euler, omega, pos, vel)
+    """ATTITUDE + LOCAL_POSITION_NED -> StateSample, stamped with the older of the two (ms -> µs).
+    The same numbers as decode_attitude and decode_local_position_ned, in one frame operation
+    (frames.ned_state_to_nwu): this runs on the controller's way to every answer."""
+    a, p = attitude_msg, position_msg
+    v = ned_state_to_nwu(a.roll, a.pitch, a.yaw, a.rollspeed, a.pitchspeed, a.yawspeed, p.x, p.y, p.z, p.vx, p.vy, p.vz)
+    t_ms = min(int(a.time_boot_ms), int(p.time_boot_ms))
+    return StateSample(t_ms * 1000, v[0:3], v[3:6], v[6:9], v[9:12])
 
 
 __all__ = [

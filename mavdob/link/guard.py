@@ -288,10 +288,23 @@ class InboundGuard:
             m = self.parser.decode(bytearray(frame))
         except D.MAVError as exc:
             m = D.MAVLink_bad_data(bytearray(frame), exc.message)
-        if m.get_type() == "BAD_DATA":
+        kind = m.get_type()
+        if kind == "BAD_DATA":
             self._drop(self._bad_data_reason(m), m, str(getattr(m, "reason", "")))
             return None
-        return m if self._accept(m, now_s, self._content_reason) else None
+        ids = (frame[5], frame[6])  # the header's sender, which pymavlink's decode read too
+        try:
+            reason = self._content_reason(m, now_s, kind, ids)
+        except Exception as exc:  # a message of a shape we did not foresee
+            self._drop(GUARD_ERROR, m, f"{type(exc).__name__}: {exc}")
+            return None
+        if reason is not None:
+            self._drop(reason, m)
+            return None
+        self.last_reason = None
+        self.counters.accepted += 1
+        self.watch.seen(m, now_s, kind, ids)
+        return m
 
     def _parse(self, data: bytes, now_s: float) -> list:
         """A chunk of a TCP stream: pymavlink's parser keeps what is left of a frame for the next chunk."""

@@ -58,18 +58,21 @@ def _max_abs(*values) -> float:
 # Field validators: message -> reason or None
 
 
+# (The three validators of every sample compare with chained bounds, -A <= x <= A: on finite
+# values the same test as abs(x) > A, at a fraction of max(map(abs, ...))'s cost.)
+
+
 def _v_hil_sensor(g: Any, m) -> str | None:
-    acc = (m.xacc, m.yacc, m.zacc)
-    gyro = (m.xgyro, m.ygyro, m.zgyro)
-    mag = (m.xmag, m.ymag, m.zmag)
-    if not _finite(*acc, *gyro, *mag, m.abs_pressure, m.diff_pressure, m.pressure_alt, m.temperature):
+    ax, ay, az, wx, wy, wz, mx, my, mz = m.xacc, m.yacc, m.zacc, m.xgyro, m.ygyro, m.zgyro, m.xmag, m.ymag, m.zmag
+    if not _finite(ax, ay, az, wx, wy, wz, mx, my, mz, m.abs_pressure, m.diff_pressure, m.pressure_alt, m.temperature):
         return NOT_FINITE
     if m.time_usec <= 0:  # 0 is MAVLink's "no time stamp": a sample needs one to be answered
         return ABSURD_VALUE
-    if _max_abs(*acc) > ACCEL_MAX_M_S2 or _max_abs(*gyro) > GYRO_MAX_RAD_S:
+    a, w = ACCEL_MAX_M_S2, GYRO_MAX_RAD_S
+    if not (-a <= ax <= a and -a <= ay <= a and -a <= az <= a and -w <= wx <= w and -w <= wy <= w and -w <= wz <= w):
         return ABSURD_VALUE
     bits = m.fields_updated
-    if bits & codec.HIL_SENSOR_MAG and _max_abs(*mag) > MAG_MAX_GAUSS:
+    if bits & codec.HIL_SENSOR_MAG and _max_abs(mx, my, mz) > MAG_MAX_GAUSS:
         return ABSURD_VALUE
     if bits & D.HIL_SENSOR_UPDATED_ABS_PRESSURE and not PRESSURE_MIN_HPA <= m.abs_pressure <= PRESSURE_MAX_HPA:
         return ABSURD_VALUE
@@ -82,21 +85,27 @@ def _v_hil_sensor(g: Any, m) -> str | None:
     return None
 
 
+_ROLL_MAX, _PITCH_MAX = math.pi + ANGLE_TOLERANCE_RAD, math.pi / 2 + ANGLE_TOLERANCE_RAD
+
+
 def _v_attitude(g: Any, m) -> str | None:
-    if not _finite(m.roll, m.pitch, m.yaw, m.rollspeed, m.pitchspeed, m.yawspeed):
+    roll, pitch, yaw, p, q, r = m.roll, m.pitch, m.yaw, m.rollspeed, m.pitchspeed, m.yawspeed
+    if not _finite(roll, pitch, yaw, p, q, r):
         return NOT_FINITE
-    tol = ANGLE_TOLERANCE_RAD
-    if abs(m.roll) > math.pi + tol or abs(m.pitch) > math.pi / 2 + tol or abs(m.yaw) > math.pi + tol:
+    e, t, w = _ROLL_MAX, _PITCH_MAX, GYRO_MAX_RAD_S
+    if not (-e <= roll <= e and -t <= pitch <= t and -e <= yaw <= e):
         return ABSURD_VALUE
-    if _max_abs(m.rollspeed, m.pitchspeed, m.yawspeed) > GYRO_MAX_RAD_S:
+    if not (-w <= p <= w and -w <= q <= w and -w <= r <= w):
         return ABSURD_VALUE
     return None
 
 
 def _v_local_position(g: Any, m) -> str | None:
-    if not _finite(m.x, m.y, m.z, m.vx, m.vy, m.vz):
+    x, y, z, vx, vy, vz = m.x, m.y, m.z, m.vx, m.vy, m.vz
+    if not _finite(x, y, z, vx, vy, vz):
         return NOT_FINITE
-    if _max_abs(m.x, m.y, m.z) > POSITION_MAX_M or _max_abs(m.vx, m.vy, m.vz) > VELOCITY_MAX_M_S:
+    d, v = POSITION_MAX_M, VELOCITY_MAX_M_S
+    if not (-d <= x <= d and -d <= y <= d and -d <= z <= d and -v <= vx <= v and -v <= vy <= v and -v <= vz <= v):
         return ABSURD_VALUE
     return None
 

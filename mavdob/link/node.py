@@ -334,7 +334,9 @@ class ControllerNode:
             self._on_transition(t, decision)
             mode = decision.mode
             if mode == MODE_NORMAL:
-                np.copyto(self.core.setpoint_m, self.supervisor.returning_setpoint(self.core.setpoint_m, self.dt_us))
+                setpoint = self.supervisor.returning_setpoint(self.core.setpoint_m, self.dt_us)
+                if setpoint is not self.core.setpoint_m:  # on its way back after a failsafe
+                    np.copyto(self.core.setpoint_m, setpoint)
                 state, moved = self.states.propagated(state, imu.omega_flu_rad_s, t)
                 c.propagated_state += int(moved)
                 m = codec.measurement_from(imu, state)
@@ -377,6 +379,8 @@ class ControllerNode:
     # -- failsafe --------------------------------------------------------------------------------
     def _on_transition(self, t: int, d: sv.Decision) -> None:
         """Count and log the supervisor's transitions; on a recovery, rebuild the core."""
+        if d.event is None:  # no transition: every sample of a steady mode
+            return
         fs, c = self.failsafe, self.counters
         at = f"at t = {t * 1e-6:.3f} s"
         if d.event == sv.HOLD:
@@ -423,8 +427,10 @@ class ControllerNode:
     def deliver(self, msg: Any) -> None:
         """An accepted message (``run`` reads through the guard): a new session resets first.
         With a FirstSender allow-list (``identity.py``) the first sensor message pins the peer."""
-        if self.pin_gate is not None:
-            for m in self.pin_gate.admit(msg):
+        gate = self.pin_gate
+        if gate is not None and (gate.allow.pinned is None
+                                 or (msg.get_srcSystem(), msg.get_srcComponent()) != gate.allow.pinned):
+            for m in gate.admit(msg):  # before the pin, or (a datagram that came before it) another sender
                 self._deliver(m)
             return
         self._deliver(msg)
@@ -487,7 +493,7 @@ class ControllerNode:
         """
         start = time.monotonic()
         self.start_wall = start
-        receiver = self.receiver = Receiver(self.conn, self.guard, defer_posts=True)
+        self.open_receiver()
         ticker = StatusTicker(self.status_every_s, self.log, self.status_line)
         while True:
             now = time.monotonic()
@@ -504,14 +510,24 @@ class ControllerNode:
             ticker.maybe(now)
             self._housekeeping(now)
             try:
-                for msg in receiver.poll(0.1):
-                    self.deliver(msg)
-                receiver.post()  # the tlog records of what no answer followed
+                self.serve_once(0.1)
             except LinkClosed as exc:
                 self.log(str(exc))
                 self.exit_reason = "link-closed"
                 break
         return self.exit_reason
+
+    def open_receiver(self) -> Receiver:
+        """``run``'s way in: guarded, and the tlog records of what came in posted after each answer."""
+        self.receiver = Receiver(self.conn, self.guard, defer_posts=True)
+        return self.receiver
+
+    def serve_once(self, timeout_s: float) -> None:
+        """One read of ``run``'s loop: wait up to timeout_s, handle what is accepted (answering each
+        sample at once), then post the tlog records of what no answer followed."""
+        for msg in self.receiver.poll(timeout_s):
+            self.deliver(msg)
+        self.receiver.post()
 
     def status_line(self) -> str:
         c = self.counters

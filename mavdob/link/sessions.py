@@ -145,9 +145,11 @@ class PeerWatch:
         self.log = log
         self.peer_lost_s = peer_lost_s
 
-    def seen(self, msg: Any, now_s: float) -> None:
+    def seen(self, msg: Any, now_s: float, kind: str | None = None, ids: tuple | None = None) -> None:
+        """An accepted message; kind and ids (its type and sender), when the caller has them already."""
         p = self.peer
-        ids = (msg.get_srcSystem(), msg.get_srcComponent())
+        if ids is None:
+            ids = (msg.get_srcSystem(), msg.get_srcComponent())
         if p.state == "waiting":
             p.first_seen_s = now_s
             p.sessions = max(p.sessions, 1)
@@ -160,7 +162,7 @@ class PeerWatch:
         p.state = "up"
         p.ids = ids
         p.last_seen_s = now_s
-        if msg.get_type() == "HEARTBEAT":
+        if (kind or msg.get_type()) == "HEARTBEAT":
             p.heartbeats += 1
             p.last_heartbeat_s = now_s
 
