@@ -89,6 +89,19 @@ def control_from_omega(omega_rad_s, vehicle: VehicleParams) -> np.ndarray:
     return _control_of_fraction((w / w_max) ** 2, am)
 
 
+def control_list_from_omega(omega_rad_s, vehicle: VehicleParams) -> list[float]:
+    """``control_from_omega`` as a list of Python floats (HIL_ACTUATOR_CONTROLS.controls[0:4]), the
+    same numbers.  The speed-linear map (the default) is computed in float arithmetic: on four
+    rotors numpy's cost per call exceeds the work, and the controller does this for every answer."""
+    am = vehicle.actuator
+    if am.map != "speed-linear":
+        return control_from_omega(omega_rad_s, vehicle).tolist()
+    lo, hi, w0 = vehicle.omega_min_rad_s, vehicle.omega_max_rad_s, am.omega_offset_rad_s
+    span = hi - w0
+    # min(max()) as np.minimum(np.maximum()) orders it, NaN included (it stays NaN)
+    return [(min(max(w, lo), hi) - w0) / span for w in np.asarray(omega_rad_s, dtype=float).tolist()]
+
+
 _RANGES: dict[int, tuple[VehicleParams, tuple[float, float]]] = {}  # id(vehicle) -> (vehicle, its range)
 
 

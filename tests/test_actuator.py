@@ -122,3 +122,20 @@ def test_a_mismatched_map_loses_hover_and_the_matched_one_holds_it():
     jmavsim = ActuatorMap("thrust-linear")
     assert _fly(jmavsim, jmavsim, 4.0) < 0.1
     assert _fly(ActuatorMap(), jmavsim, 4.0) > 5.0
+
+
+@pytest.mark.parametrize("name", list(MAPS))
+def test_the_answers_control_list_is_control_from_omega_bit_for_bit(name):
+    """codec.encode_actuator_controls takes its controls from control_list_from_omega (plain floats
+    for the speed-linear map): the same numbers as control_from_omega, clipping, NaN and Inf included."""
+    v = dataclasses.replace(BASE, actuator=MAPS[name])
+    rng = np.random.default_rng(7)
+    for _ in range(500):
+        w = rng.uniform(-600.0, 600.0, 4)
+        w[rng.integers(4)] = rng.choice([np.nan, np.inf, -np.inf, 100.0, 450.0, w[0]])
+        got = airframe.control_list_from_omega(w, v)
+        assert isinstance(got, list) and all(type(c) is float for c in got)
+        np.testing.assert_array_equal(np.array(got), airframe.control_from_omega(w, v))
+    msg = codec.encode_actuator_controls(1, w, v)
+    np.testing.assert_array_equal(np.array(msg.controls[:4]), airframe.control_from_omega(w, v))
+    assert list(msg.controls[4:]) == [0.0] * 12

@@ -8,6 +8,8 @@ from mavdob.frames import (
     euler_ned_to_nwu,
     euler_nwu_to_ned,
     flip_yz,
+    flip_yz_pair,
+    ned_state_to_nwu,
     quaternion_from_euler,
     rotation_zyx,
 )
@@ -49,3 +51,19 @@ def test_quaternion_round_trip(euler):
 def test_zero_quaternion_is_refused():
     with pytest.raises(ValueError):
         euler_from_quaternion((0.0, 0.0, 0.0, 0.0))
+
+
+def test_one_array_conversions_give_the_numbers_of_flip_yz_and_euler_ned_to_nwu():
+    """The controller's per-sample decoders convert a message's vectors in one call
+    (flip_yz_pair, ned_state_to_nwu): bit for bit what flip_yz and euler_ned_to_nwu give, each vector."""
+    rng = np.random.default_rng(3)
+    for _ in range(300):
+        v = rng.normal(size=12) * [1, 1, 4, 1, 1, 1, 10, 10, 10, 3, 3, 3]
+        v[2] = rng.uniform(-np.pi, np.pi)
+        pair = flip_yz_pair(*v[:6])
+        np.testing.assert_array_equal(pair[0:3], flip_yz(v[0:3]))
+        np.testing.assert_array_equal(pair[3:6], flip_yz(v[3:6]))
+        state = ned_state_to_nwu(*v)
+        np.testing.assert_array_equal(state[0:3], euler_ned_to_nwu(v[0:3]))
+        for k in (3, 6, 9):
+            np.testing.assert_array_equal(state[k:k + 3], flip_yz(v[k:k + 3]))

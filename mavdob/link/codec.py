@@ -170,7 +170,7 @@ def encode_actuator_controls(
     time_usec: int, omega_rad_s, vehicle: VehicleParams, armed: bool = True, lockstep: bool = True
 ) -> mavlink2.MAVLink_hil_actuator_controls_message:
     """HIL_ACTUATOR_CONTROLS answering the sample ``time_usec``: controls[0..3] = rotors 1..4."""
-    controls = omega_to_control(omega_rad_s, vehicle).tolist() + _UNUSED_CONTROLS
+    controls = airframe.control_list_from_omega(omega_rad_s, vehicle) + _UNUSED_CONTROLS
     mode = MAV_MODE_FLAG_HIL_ENABLED | (MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
     flags = HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP if lockstep else 0
     return mavlink2.MAVLink_hil_actuator_controls_message(int(time_usec), controls, mode, flags)
