@@ -12,8 +12,8 @@ Both processes (``mavdob controller`` and ``mavdob-sim``) pass every datagram th
 
 The parts: the drop reasons (``reasons.py``), what each process takes (``profiles.py``), the
 header checks of the cheap path (``wire.py``), the per-message sanity limits with their sources
-(``limits.py``), the time and session checks and the peer's liveness (``sessions.py``); this
-module holds the pipeline and the counters.
+(``limits.py``), the time and session checks and the peer's liveness (``sessions.py``), the audit
+of pymavlink's signature checks (``signing.py``); this module holds the pipeline and the counters.
 
 A bounded cost per hostile datagram.  A genuine datagram holds whole MAVLink 2 frames, back to
 back: one (the controller's answer) or a sample's few (the simulator sends ATTITUDE,
@@ -62,7 +62,7 @@ The peer: up / lost / back (``sessions.PeerWatch``): ``tick(now_s)`` declares it
 Signing and pymavlink.  A new signing stream whose first timestamp is older than this process's
 start is replayed_signature (``signing.py`` says why).  pymavlink's ``check_signature`` stores a stream's new timestamp *before*
 it compares the signature.  A forged packet with a far-future timestamp would then make every
-genuine packet of that stream look replayed.  The guard wraps the parser's ``check_signature``
+genuine packet of that stream look replayed.  The guard wraps the parser's ``check_signature`` (``signing.audit_signatures``)
 (pymavlink still does the check) and restores the stream timestamps whenever the check fails.
 It also uses the state pymavlink leaves behind to tell a replayed or stale timestamp
 (replayed_signature) from a wrong key or a damaged signature (bad_signature).
@@ -76,9 +76,10 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
-from mavdob.link import codec
+from mavdob.link import codec, signing
 from mavdob.link.identity import DEFAULT_CONTROLLER_ALLOW, DEFAULT_SIMULATOR_ALLOW, AllowList  # noqa: F401
 from mavdob.link.limits import VALIDATORS
+from mavdob.link.status import StatusTicker  # noqa: F401  (part of this module's interface)
 from mavdob.link.reasons import *  # noqa: F401,F403  (the reason names are part of this module's interface)
 from mavdob.link.reasons import (
     BAD_CRC, BAD_FRAMING, BAD_SIGNATURE, DROP_REASONS, GARBAGE, GUARD_ERROR, MAVLINK1, MULTIPLE_FRAMES, NOTES,
@@ -194,34 +195,13 @@ class InboundGuard:
 
     # -- signing ---------------------------------------------------------------------------------
     def _audit_signatures(self) -> None:
-        """Wrap pymavlink's check_signature: classify failures, undo what a failure stored, and
-        refuse a new stream signed before this process started (``signing.py``, "Replays")."""
-        check = self.parser.check_signature
-        signing = self.parser.signing
+        """pymavlink still checks every signature; ``signing.audit_signatures`` classifies its
+        failures into _sig_event, undoes what a failure stored, and refuses a new stream signed
+        before this process started."""
+        signing.audit_signatures(self.parser, self._signature_event)
 
-        not_before = getattr(signing, "not_before", None)
-
-        def audited(msgbuf, src_system, src_component):
-            # pymavlink's check touches one entry of the table, this stream's: only that one is
-            # kept for the undo (not a copy of the whole table per message)
-            stamps = signing.stream_timestamps
-            key = (msgbuf[-13], src_system, src_component)
-            before = stamps.get(key)
-            if not_before is not None and before is None and _signed_at(msgbuf) < not_before:
-                self._sig_event = REPLAYED_SIGNATURE  # a new stream signed before this process started
-                return False
-            ok = check(msgbuf, src_system, src_component)
-            if not ok:
-                after = stamps.get(key)
-                # pymavlink stores the timestamp only once it has passed the replay check
-                self._sig_event = BAD_SIGNATURE if after is not None and after != before else REPLAYED_SIGNATURE
-                if before is None:
-                    stamps.pop(key, None)
-                else:
-                    stamps[key] = before
-            return ok
-
-        self.parser.check_signature = audited
+    def _signature_event(self, reason: str) -> None:
+        self._sig_event = reason
 
     # -- raw input -------------------------------------------------------------------------------
     def feed(self, data: bytes | memoryview, now_s: float, datagram: bool = True, size: int | None = None) -> list:
@@ -501,35 +481,6 @@ def _describe(msg: Any) -> str:
         return f"{kind} from {msg.get_srcSystem()}:{msg.get_srcComponent()}"
     except Exception:
         return repr(msg)[:80]
-def _signed_at(msgbuf) -> int:
-    """The signing timestamp of a signed frame (its 6 bytes before the 6-byte signature)."""
-    return int.from_bytes(bytes(msgbuf[-12:-6]), "little")
-
-
-# --------------------------------------------------------------------------------------------
-# Periodic status line
-
-
-class StatusTicker:
-    """Calls ``emit(line_fn())`` every ``every_s`` seconds of wall time (0 or None: never)."""
-
-    def __init__(self, every_s: float | None, emit: Callable[[str], None], line_fn: Callable[[], str]):
-        self.every_s = every_s if every_s and every_s > 0 else None
-        self.emit = emit
-        self.line_fn = line_fn
-        self.next_s: float | None = None
-
-    def maybe(self, now_s: float) -> None:
-        if self.every_s is None:
-            return
-        if self.next_s is None:
-            self.next_s = now_s + self.every_s
-            return
-        if now_s >= self.next_s:
-            self.emit(self.line_fn())
-            self.next_s = max(self.next_s + self.every_s, now_s)
-
-
 __all__ = [
     "ABSURD_VALUE", "BAD_CRC", "BAD_FRAMING", "BAD_SIGNATURE", "CONTROLLER", "DEFAULT_CONTROLLER_ALLOW",
     "DEFAULT_SIMULATOR_ALLOW", "DROP_REASONS", "GARBAGE", "GUARD_ERROR", "MAVLINK1", "MAX_DATAGRAM_BYTES", "MAX_FRAME_BYTES",

@@ -20,10 +20,16 @@ Per sample, in order (the same as ``experiment.run_inprocess``: m = measure; cmd
   5. with a stale state (see "Failsafe" below) the core does not run: the last command is held
      (mode "hold"), and then the failsafe command is sent (mode "failsafe").
 
+The answer first.  Once the guard has checked every frame and the core has run, the answer is
+packed and sent; only then come the sample's record row, the HEARTBEAT due, the --tlog records (of
+the frames received up to this HIL_SENSOR, then of the answer: the order they crossed the link;
+``connection.Receiver(defer_posts=True)``) and the copies kept for a repeat.  In lockstep that
+work runs while the simulator steps on the other core (``tests/test_node_after_reply.py``).
+
 Failsafe.  Which of these answers a sample, the failsafe command and the recapture after it are
 the supervisor's (``mavdob/control/supervisor.py``, pure computation, tested without sockets): the
 node hands it the sample's IMU and the latest state with its age, and runs, freezes or rebuilds the
-core as it says.
+core as it says (``node_failsafe.py``).
 
 Sessions.  When the guard says a message starts a new session of the simulator (it restarted:
 its sensor time went back to its first second after a silence, see ``mavdob/link/guard.py``), the node
@@ -52,7 +58,6 @@ from a capture.  The transport helpers are shared with the simulator process
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import sys
 import time
@@ -64,19 +69,19 @@ from mavdob.link import codec
 from mavdob.config import Scenario
 from mavdob.link.connection import LinkClosed, Receiver, peer_known, sent, write_frames
 from mavdob.control.core import ControllerCore
-from mavdob.control import supervisor as sv
 from mavdob.control.failsafe import FailsafeParams
 from mavdob.control.supervisor import MODE_FAILSAFE, MODE_HOLD, MODE_NAMES, MODE_NORMAL, MODE_STARTUP, Supervisor
 from mavdob.link.guard import CONTROLLER, WRONG_SENDER, InboundGuard, StatusTicker
 from mavdob.link.arming import Arming
 from mavdob.link.identity import FirstSender, PinGate, peer_allow
+from mavdob.link import node_failsafe, node_report
 from mavdob.link.node_record import ControllerCounters, NodeRecord
 from mavdob.link.period import PeriodFinder
 from mavdob.link.request import IntervalRequest
 from mavdob.control.estimator import EstimatorParams
 from mavdob.link.estimate_source import SensorEstimate
 from mavdob.control.position_gate import PositionGate
-from mavdob.link.state_source import ATTITUDE, ESTIMATE, HIL, StateSource
+from mavdob.link.state_source import ESTIMATE, StateSource
 from mavdob.signals import StateEstimate
 
 CONTROLLER_SYSTEM_ID = 1
@@ -246,31 +251,8 @@ class ControllerNode:
             else:
                 c.unsolicited_acks += 1
 
-    def _ride_through_gap(self, t: int, m) -> None:
-        """Samples lost since the last one the core flew (a gap of whole periods, shorter than the
-        hold time): run the core through them first, see ControllerCore.ride_through."""
-        if self.last_normal is None or self.dt_us is None:
-            return
-        t_prev, m_prev = self.last_normal
-        periods, rest = divmod(t - t_prev, self.dt_us)
-        lost = periods - 1
-        if rest == 0 and 0 < lost and lost * self.dt_us <= self.failsafe.hold_s * 1e6:
-            self.core.ride_through(m_prev, m, lost)
-            self.counters.ridden_through += lost
-
     def _count_state(self, kind: str, age_us: int) -> None:
-        # A state older than its sample is held (a slower state stream) or was lost on the way:
-        # either way the core flies on it, and it is not recovered (only HIL_SENSOR is re-sent).
-        c = self.counters
-        if kind == HIL:
-            c.state_from_hil_state += 1
-        elif kind == ATTITUDE:
-            c.state_from_attitude += 1
-        else:
-            c.state_from_estimate += 1
-        c.state_age_max_us = max(c.state_age_max_us, age_us)
-        c.stale_state += int(age_us > 0)
-        c.state_source_switches = self.states.switches
+        self.counters.count_state(kind, age_us, self.states.switches)
 
     def on_hil_sensor(self, msg: Any) -> None:
         """One sample in, exactly one HIL_ACTUATOR_CONTROLS out."""
@@ -331,7 +313,7 @@ class ControllerNode:
             state, age_us = self.states.latest(t)
             estimate = None if state is None else StateEstimate(state.euler_nwu_rad, state.pos_nwu_m, state.vel_nwu_m_s)
             decision = self.supervisor.step(t, imu.omega_flu_rad_s, imu.specific_force_flu_m_s2, estimate, age_us)
-            self._on_transition(t, decision)
+            node_failsafe.on_transition(self, t, decision)
             mode = decision.mode
             if mode == MODE_NORMAL:
                 setpoint = self.supervisor.returning_setpoint(self.core.setpoint_m, self.dt_us)
@@ -340,7 +322,7 @@ class ControllerNode:
                 state, moved = self.states.propagated(state, imu.omega_flu_rad_s, t)
                 c.propagated_state += int(moved)
                 m = codec.measurement_from(imu, state)
-                self._ride_through_gap(t, m)
+                node_failsafe.ride_through_gap(self, t, m)
                 cmd = self.core.update(m)
                 self.last_normal = (t, m)
                 omega, updated, saturated = cmd.omega_rad_s, True, bool(cmd.saturated)
@@ -375,38 +357,6 @@ class ControllerNode:
         if len(self.answers) > ANSWER_MEMORY:
             del self.answers[next(iter(self.answers))]  # dicts keep insertion order: the oldest
         self.record.add(t, telemetry, self.last_omega, updated, saturated, mode, self.counters.session_resets)
-
-    # -- failsafe --------------------------------------------------------------------------------
-    def _on_transition(self, t: int, d: sv.Decision) -> None:
-        """Count and log the supervisor's transitions; on a recovery, rebuild the core."""
-        if d.event is None:  # no transition: every sample of a steady mode
-            return
-        fs, c = self.failsafe, self.counters
-        at = f"at t = {t * 1e-6:.3f} s"
-        if d.event == sv.HOLD:
-            c.hold_entries += 1
-            if c.hold_entries <= 10:
-                self.log(f"{d.detail} {at}: holding the last command (failsafe after "
-                         f"{(fs.state_timeout_s + fs.hold_s) * 1e3:.0f} ms)")
-        elif d.event == sv.HOLD_OVER:
-            self.log(f"fresh state again {at}: hold over")
-        elif d.event in (sv.FAILSAFE, sv.RECAPTURE):
-            c.failsafe_entries += 1
-            if d.event == sv.RECAPTURE:
-                c.recapture_starts += 1
-                self.log(f"{d.detail} {at}: braking to a stop before a fresh core takes over")
-            elif c.failsafe_entries <= 10:
-                self.log(f"failsafe {at} ({d.detail}): level attitude, descending at "
-                         f"{fs.descent_rate_m_s:g} m/s on the IMU alone")
-        elif d.event == sv.RECOVERED:
-            # Re-capture: the fresh core starts with its set point where the vehicle is, and the
-            # set point then returns to the scenario's at return_speed_m_s (Supervisor.returning_setpoint).
-            # Written in place: the core's kernel holds this very array.
-            self._make_core(self.dt_us)
-            np.copyto(self.core.setpoint_m, d.setpoint_m)
-            c.recoveries += 1
-            self.log(f"{d.detail} {at}: failsafe over, a fresh core holds {np.round(self.core.setpoint_m, 3).tolist()} m "
-                     f"and returns to the set point at {fs.return_speed_m_s:g} m/s")
 
     @property
     def peer_ids(self) -> tuple[int, int] | None:
@@ -529,46 +479,14 @@ class ControllerNode:
             self.deliver(msg)
         self.receiver.post()
 
-    def status_line(self) -> str:
-        c = self.counters
-        up = 0.0 if self.start_wall is None else time.monotonic() - self.start_wall
-        return (f"status: {up:.0f} s, {c.samples} samples ({c.core_updates} core, {c.hold_samples} hold, "
-                f"{c.failsafe_samples} failsafe), mode {MODE_NAMES[self.mode]}; {self.guard.status_text()}")
-
     # -- outputs -------------------------------------------------------------------------------
+    def status_line(self) -> str:
+        """The periodic status line on stderr (``node_report.status_line``)."""
+        return node_report.status_line(self)
+
     def summary(self) -> dict:
-        c = self.counters
-        return {
-            "observer": self.observer,
-            "scenario": self.scenario.name,
-            "state_source": self.state_source,
-            "dt_us": self.dt_us,
-            "rate_hz": None if self.dt_us is None else 1e6 / self.dt_us,
-            "exit_reason": self.exit_reason,
-            "first_sample_usec": self.first_sample_usec,
-            "last_sample_usec": self.last_sample_usec,
-            "hil_state_requested": self.request_hil_state_us is not None,
-            "hil_state_request_acked": self.request is not None and self.request.acked,
-            "home": self.home if isinstance(self.home, str) else dataclasses.asdict(self.home),
-            "counters": {k: v for k, v in vars(c).items()},
-            "failsafe": {
-                "entries": c.failsafe_entries,
-                "samples": c.failsafe_samples,
-                "hold_entries": c.hold_entries,
-                "hold_samples": c.hold_samples,
-                "recoveries": c.recoveries,
-                "mode": MODE_NAMES[self.mode],
-                "params": dataclasses.asdict(self.failsafe),
-            },
-            "link": self.guard.summary(),
-            "altitude_check": None if self.states.altitude is None else self.states.altitude.summary(),
-            "hil_state_alt": self.states.hil_state_alt,
-            "position_gate": None if self.states.position_gate is None else self.states.position_gate.summary(),
-            "armed": self.arming.armed,
-            "landing_usec": self.arming.landing_usec,
-            "disarmed_usec": self.arming.disarmed_usec,
-            "peer": {"allow": str(self.guard.allow), "pinned": None if self.peer_ids is None else list(self.peer_ids)},
-        }
+        """The --json summary (``node_report.summary``)."""
+        return node_report.summary(self)
 
     def record_arrays(self) -> dict[str, np.ndarray]:
         """The record (``node_record.NodeRecord.arrays``): one row per distinct sample answered."""

@@ -95,3 +95,18 @@ class ControllerCounters:
     state_source_switches: int = 0  # --state-source auto: changes between HIL_STATE_QUATERNION and ATTITUDE
     command_acks: dict = field(default_factory=dict)
     received: dict = field(default_factory=dict)
+
+    def count_state(self, kind: str, age_us: int, switches: int) -> None:
+        """A state handed to the core: from which source (kind: "hil-state", "attitude" or
+        "estimate", as in ``state_source.py``), how old at its sample (µs), and the source switches so far.
+        A state older than its sample is held (a slower state stream) or was lost on the way:
+        either way the core flies on it, and it is not recovered (only HIL_SENSOR is re-sent)."""
+        if kind == "hil-state":
+            self.state_from_hil_state += 1
+        elif kind == "attitude":
+            self.state_from_attitude += 1
+        else:
+            self.state_from_estimate += 1
+        self.state_age_max_us = max(self.state_age_max_us, age_us)
+        self.stale_state += int(age_us > 0)
+        self.state_source_switches = switches

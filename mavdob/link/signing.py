@@ -44,7 +44,7 @@ import stat
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 KEY_LENGTH = 32  # MAVLink 2 signing uses a 32-byte secret key (SHA-256)
 CONTROLLER_LINK_ID = 1  # our link id when we sign (one link per process): the controller's...
@@ -195,12 +195,54 @@ def enable_on_parser(mav: Any, key: bytes, link_id: int = 0, sign_outgoing: bool
         mav.signing = WallClockSigning(mav.signing)
 
 
+def audit_signatures(parser: Any, on_event: Callable[[str], None]) -> None:
+    """Wrap a parser's ``check_signature`` (pymavlink still does every check) for the inbound guard
+    (``guard.py``, "Signing and pymavlink"): a failure is named to ``on_event`` as bad_signature
+    (a wrong key or a damaged signature: pymavlink had stored the stream's new timestamp) or
+    replayed_signature (a stale timestamp), and the stream timestamp the failure stored is undone,
+    so that a forged far-future timestamp cannot lock the genuine stream out.  A new stream signed
+    before this process started is replayed_signature without a check ("Replays" above)."""
+    from mavdob.link.reasons import BAD_SIGNATURE, REPLAYED_SIGNATURE
+
+    check = parser.check_signature
+    signing = parser.signing
+    not_before = getattr(signing, "not_before", None)
+
+    def audited(msgbuf, src_system, src_component):
+        # pymavlink's check touches one entry of the table, this stream's: only that one is
+        # kept for the undo (not a copy of the whole table per message)
+        stamps = signing.stream_timestamps
+        key = (msgbuf[-13], src_system, src_component)
+        before = stamps.get(key)
+        if not_before is not None and before is None and _signed_at(msgbuf) < not_before:
+            on_event(REPLAYED_SIGNATURE)  # a new stream signed before this process started
+            return False
+        ok = check(msgbuf, src_system, src_component)
+        if not ok:
+            after = stamps.get(key)
+            # pymavlink stores the timestamp only once it has passed the replay check
+            on_event(BAD_SIGNATURE if after is not None and after != before else REPLAYED_SIGNATURE)
+            if before is None:
+                stamps.pop(key, None)
+            else:
+                stamps[key] = before
+        return ok
+
+    parser.check_signature = audited
+
+
+def _signed_at(msgbuf) -> int:
+    """The signing timestamp of a signed frame (its 6 bytes before the 6-byte signature)."""
+    return int.from_bytes(bytes(msgbuf[-12:-6]), "little")
+
+
 __all__ = [
     "CONTROLLER_LINK_ID",
     "KEY_LENGTH",
     "KeyFileError",
     "SIMULATOR_LINK_ID",
     "WallClockSigning",
+    "audit_signatures",
     "enable",
     "enable_on_parser",
     "key_from_bytes",
