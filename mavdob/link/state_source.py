@@ -152,7 +152,9 @@ class StateSource:
         if self.attitude is None or self.position is None:
             return None
         state = codec.state_from_attitude_position(self.attitude, self.position)
-        state.pos_nwu_m[2] += self.z_offset_m[ATTITUDE]
+        offset = self.z_offset_m[ATTITUDE]
+        if offset:  # only after the altitude cross-check moved this source (a numpy element add per sample otherwise)
+            state.pos_nwu_m[2] += offset
         # ATTITUDE carries milliseconds: compare at that resolution
         return state, (sample_usec // 1000) * 1000 - state.time_usec
 
