@@ -15,8 +15,9 @@ process, so the wait for the other process (the wake-up) is not in the figures: 
   * ``path``: the node's Python from just before its ``Receiver.poll`` (the datagram is already in
     the socket) to the reply's ``sendto`` (the socket's sendto is wrapped to stamp it);
   * ``after``: from the sendto to the node's return to its loop (what overlaps with the simulator);
-  * ``pymavlink``: pymavlink's own share of ``path``, measured apart on the same frames: decode
-    (CRC, signature) of the sample's frames and pack (CRC, signature) of one reply.
+  * ``pymavlink``: pymavlink's share of ``path``, timed where it runs (the guard parser's decode of
+    the sample's frames and the answer's pack: CRC, signature); ``rest``: path less that, the
+    Python of ours (and the socket calls); ``pm alone``: the same decode and pack timed apart.
 
 ``--trees`` runs the same measurement in a subprocess per tree, repeats interleaved (A B A B ..),
 so that two trees (a base commit's copy and this one) are compared side by side in one run.
@@ -87,6 +88,33 @@ def worker(tree: Path, steps: int, signed: bool, tlog: bool, workdir: Path) -> d
         return sendto(*a)
 
     sock.sendto = stamped_sendto
+    # pymavlink's share of the path, timed where it runs: the guard parser's decode (CRC, signature)
+    # and the answer's pack (CRC, signature), summed per step until the sendto
+    in_pm = [0]
+    decode = guard.parser.decode
+
+    def timed_decode(*a, **k):
+        t = clock()
+        try:
+            return decode(*a, **k)
+        finally:
+            if stamp[0] == 0:
+                in_pm[0] += clock() - t
+
+    guard.parser.decode = timed_decode
+    reply_cls = codec.DIALECT.MAVLink_hil_actuator_controls_message
+    pack = reply_cls.pack
+
+    def timed_pack(self, *a, **k):
+        t = clock()
+        try:
+            return pack(self, *a, **k)
+        finally:
+            if stamp[0] == 0:
+                in_pm[0] += clock() - t
+
+    reply_cls.pack = timed_pack
+    pm_path = np.zeros(steps, dtype=np.int64)
     path = np.zeros(steps, dtype=np.int64)
     after = np.zeros(steps, dtype=np.int64)
     dt_us = 1000
@@ -105,13 +133,13 @@ def worker(tree: Path, steps: int, signed: bool, tlog: bool, workdir: Path) -> d
         send_frames(sim_conn, msgs)
         if k == steps // 2:
             sample_frames = [bytes(x.get_msgbuf()) for x in msgs]
-        stamp[0] = 0
+        stamp[0] = in_pm[0] = 0
         t0 = clock()
         serve(1.0)
         t1 = clock()
         if stamp[0] == 0:
             raise RuntimeError(f"no reply at step {k}")
-        path[k], after[k] = stamp[0] - t0, t1 - stamp[0]
+        path[k], after[k], pm_path[k] = stamp[0] - t0, t1 - stamp[0], in_pm[0]
         reply = None
         while reply is None:
             r = sim_conn.recv_match(type="HIL_ACTUATOR_CONTROLS", blocking=True, timeout=1.0)
@@ -120,12 +148,15 @@ def worker(tree: Path, steps: int, signed: bool, tlog: bool, workdir: Path) -> d
             if r.time_usec == t:
                 reply = r
         sim.step(codec.decode_actuator_controls(reply, scenario.vehicle).omega_rad_s)
+    reply_cls.pack = pack
+    guard.parser.decode = decode
     if writer is not None:
         writer.close()
     pm = _pymavlink_share(sample_frames, key, node)
     skip = min(500, steps // 4)  # the first steps: caches, the first core update
     return {"tree": str(tree), "steps": steps, "signed": signed, "tlog": tlog,
             "path_us": _stats(path[skip:]), "after_us": _stats(after[skip:]), "pymavlink_us": pm,
+            "pymavlink_in_path_us": _stats(pm_path[skip:]), "python_in_path_us": _stats((path - pm_path)[skip:]),
             "core_updates": node.counters.core_updates, "replies": node.counters.replies,
             "accepted": guard.counters.accepted, "load": os.getloadavg()}
 
@@ -194,7 +225,8 @@ def main() -> int:
         return 0
     trees = [Path(t).resolve() for t in a.trees.split(",")]
     runs = []
-    print(f"{'tree':40s} {'path p50':>9s} {'mean':>7s} {'p90':>7s} {'after p50':>9s} {'pymavlink':>9s}  load")
+    print(f"{'tree':40s} {'path p50':>9s} {'mean':>7s} {'p90':>7s} {'pymavlink':>9s} {'rest p50':>9s} "
+          f"{'after p50':>9s} {'pm alone':>8s}  load")
     for r in range(a.repeats):
         for tree in trees:
             cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", str(tree), "--steps", str(a.steps)]
@@ -207,8 +239,9 @@ def main() -> int:
             runs.append(res)
             pm = res["pymavlink_us"]
             print(f"{str(tree)[-40:]:40s} {res['path_us']['p50']:9.1f} {res['path_us']['mean']:7.1f} "
-                  f"{res['path_us']['p90']:7.1f} {res['after_us']['p50']:9.1f} "
-                  f"{pm['decode_sample'] + pm['pack_reply']:9.1f}  {' '.join(f'{x:.1f}' for x in res['load'])}",
+                  f"{res['path_us']['p90']:7.1f} {res['pymavlink_in_path_us']['p50']:9.1f} "
+                  f"{res['python_in_path_us']['p50']:9.1f} {res['after_us']['p50']:9.1f} "
+                  f"{pm['decode_sample'] + pm['pack_reply']:8.1f}  {' '.join(f'{x:.1f}' for x in res['load'])}",
                   flush=True)
     if a.json:
         a.json.write_text(json.dumps(runs, indent=2))
