@@ -17,7 +17,8 @@ process, so the wait for the other process (the wake-up) is not in the figures: 
   * ``after``: from the sendto to the node's return to its loop (what overlaps with the simulator);
   * ``pymavlink``: pymavlink's share of ``path``, timed where it runs (the guard parser's decode of
     the sample's frames and the answer's pack: CRC, signature); ``rest``: path less that, the
-    Python of ours (and the socket calls); ``pm alone``: the same decode and pack timed apart.
+    Python of ours and the socket calls; ``socket``: the Receiver's select and recvfrom_into;
+    ``python``: path less pymavlink and those; ``pm alone``: the decode and pack timed apart.
 
 ``--trees`` runs the same measurement in a subprocess per tree, repeats interleaved (A B A B ..),
 so that two trees (a base commit's copy and this one) are compared side by side in one run.
@@ -115,6 +116,26 @@ def worker(tree: Path, steps: int, signed: bool, tlog: bool, workdir: Path) -> d
 
     reply_cls.pack = timed_pack
     pm_path = np.zeros(steps, dtype=np.int64)
+    # the socket calls on the path (the Receiver's select and recvfrom_into), timed the same way
+    import types
+
+    import mavdob.link.connection as connection
+    in_sys = [0]
+    real_select = connection.select
+
+    def timed(fn):
+        def call(*a, **k):
+            t = clock()
+            try:
+                return fn(*a, **k)
+            finally:
+                if stamp[0] == 0:
+                    in_sys[0] += clock() - t
+        return call
+
+    connection.select = types.SimpleNamespace(select=timed(real_select.select))
+    sock.recvfrom_into = timed(sock.recvfrom_into)
+    sys_path = np.zeros(steps, dtype=np.int64)
     path = np.zeros(steps, dtype=np.int64)
     after = np.zeros(steps, dtype=np.int64)
     dt_us = 1000
@@ -133,13 +154,13 @@ def worker(tree: Path, steps: int, signed: bool, tlog: bool, workdir: Path) -> d
         send_frames(sim_conn, msgs)
         if k == steps // 2:
             sample_frames = [bytes(x.get_msgbuf()) for x in msgs]
-        stamp[0] = in_pm[0] = 0
+        stamp[0] = in_pm[0] = in_sys[0] = 0
         t0 = clock()
         serve(1.0)
         t1 = clock()
         if stamp[0] == 0:
             raise RuntimeError(f"no reply at step {k}")
-        path[k], after[k], pm_path[k] = stamp[0] - t0, t1 - stamp[0], in_pm[0]
+        path[k], after[k], pm_path[k], sys_path[k] = stamp[0] - t0, t1 - stamp[0], in_pm[0], in_sys[0]
         reply = None
         while reply is None:
             r = sim_conn.recv_match(type="HIL_ACTUATOR_CONTROLS", blocking=True, timeout=1.0)
@@ -150,6 +171,7 @@ def worker(tree: Path, steps: int, signed: bool, tlog: bool, workdir: Path) -> d
         sim.step(codec.decode_actuator_controls(reply, scenario.vehicle).omega_rad_s)
     reply_cls.pack = pack
     guard.parser.decode = decode
+    connection.select = real_select
     if writer is not None:
         writer.close()
     pm = _pymavlink_share(sample_frames, key, node)
@@ -157,6 +179,7 @@ def worker(tree: Path, steps: int, signed: bool, tlog: bool, workdir: Path) -> d
     return {"tree": str(tree), "steps": steps, "signed": signed, "tlog": tlog,
             "path_us": _stats(path[skip:]), "after_us": _stats(after[skip:]), "pymavlink_us": pm,
             "pymavlink_in_path_us": _stats(pm_path[skip:]), "python_in_path_us": _stats((path - pm_path)[skip:]),
+            "socket_in_path_us": _stats(sys_path[skip:]), "python_only_us": _stats((path - pm_path - sys_path)[skip:]),
             "core_updates": node.counters.core_updates, "replies": node.counters.replies,
             "accepted": guard.counters.accepted, "load": os.getloadavg()}
 
@@ -226,7 +249,7 @@ def main() -> int:
     trees = [Path(t).resolve() for t in a.trees.split(",")]
     runs = []
     print(f"{'tree':40s} {'path p50':>9s} {'mean':>7s} {'p90':>7s} {'pymavlink':>9s} {'rest p50':>9s} "
-          f"{'after p50':>9s} {'pm alone':>8s}  load")
+          f"{'socket':>7s} {'python':>7s} {'after p50':>9s} {'pm alone':>8s}  load")
     for r in range(a.repeats):
         for tree in trees:
             cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", str(tree), "--steps", str(a.steps)]
@@ -240,7 +263,8 @@ def main() -> int:
             pm = res["pymavlink_us"]
             print(f"{str(tree)[-40:]:40s} {res['path_us']['p50']:9.1f} {res['path_us']['mean']:7.1f} "
                   f"{res['path_us']['p90']:7.1f} {res['pymavlink_in_path_us']['p50']:9.1f} "
-                  f"{res['python_in_path_us']['p50']:9.1f} {res['after_us']['p50']:9.1f} "
+                  f"{res['python_in_path_us']['p50']:9.1f} {res['socket_in_path_us']['p50']:7.1f} "
+                  f"{res['python_only_us']['p50']:7.1f} {res['after_us']['p50']:9.1f} "
                   f"{pm['decode_sample'] + pm['pack_reply']:8.1f}  {' '.join(f'{x:.1f}' for x in res['load'])}",
                   flush=True)
     if a.json:
