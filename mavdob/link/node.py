@@ -20,10 +20,16 @@ Per sample, in order (the same as ``experiment.run_inprocess``: m = measure; cmd
   5. with a stale state (see "Failsafe" below) the core does not run: the last command is held
      (mode "hold"), and then the failsafe command is sent (mode "failsafe").
 
+The answer first.  Once the guard has checked every frame and the core has run, the answer is
+packed and sent; only then come the sample's record row, the HEARTBEAT due, the --tlog records (of
+the frames received up to this HIL_SENSOR, then of the answer: the order they crossed the link;
+``connection.Receiver(defer_posts=True)``) and the copies kept for a repeat.  In lockstep that
+work runs while the simulator steps on the other core (``tests/test_node_after_reply.py``).
+
 Failsafe.  Which of these answers a sample, the failsafe command and the recapture after it are
 the supervisor's (``mavdob/control/supervisor.py``, pure computation, tested without sockets): the
 node hands it the sample's IMU and the latest state with its age, and runs, freezes or rebuilds the
-core as it says.
+core as it says (``node_failsafe.py``).
 
 Sessions.  When the guard says a message starts a new session of the simulator (it restarted:
 its sensor time went back to its first second after a silence, see ``mavdob/link/guard.py``), the node
@@ -52,7 +58,6 @@ from a capture.  The transport helpers are shared with the simulator process
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import sys
 import time
@@ -62,21 +67,21 @@ import numpy as np
 
 from mavdob.link import codec
 from mavdob.config import Scenario
-from mavdob.link.connection import LinkClosed, Receiver, peer_known
+from mavdob.link.connection import LinkClosed, Receiver, peer_known, sent, write_frames
 from mavdob.control.core import ControllerCore
-from mavdob.control import supervisor as sv
 from mavdob.control.failsafe import FailsafeParams
 from mavdob.control.supervisor import MODE_FAILSAFE, MODE_HOLD, MODE_NAMES, MODE_NORMAL, MODE_STARTUP, Supervisor
 from mavdob.link.guard import CONTROLLER, WRONG_SENDER, InboundGuard, StatusTicker
 from mavdob.link.arming import Arming
 from mavdob.link.identity import FirstSender, PinGate, peer_allow
+from mavdob.link import node_failsafe, node_report
 from mavdob.link.node_record import ControllerCounters, NodeRecord
 from mavdob.link.period import PeriodFinder
 from mavdob.link.request import IntervalRequest
 from mavdob.control.estimator import EstimatorParams
 from mavdob.link.estimate_source import SensorEstimate
 from mavdob.control.position_gate import PositionGate
-from mavdob.link.state_source import ATTITUDE, ESTIMATE, HIL, StateSource
+from mavdob.link.state_source import ESTIMATE, StateSource
 from mavdob.signals import StateEstimate
 
 CONTROLLER_SYSTEM_ID = 1
@@ -187,6 +192,8 @@ class ControllerNode:
         self.last_rx_wall: float | None = None
         # Record: one row per distinct sample answered
         self.record = NodeRecord(scenario.controller.yaw_setpoint_rad)
+        self.receiver: Receiver | None = None  # run's; it holds the tlog records of what came in until _logged
+        self._unlogged: list = []  # answers sent whose tlog records wait for _logged
 
     # -- set-up --------------------------------------------------------------------------------
     def _make_core(self, dt_us: int) -> None:
@@ -244,31 +251,8 @@ class ControllerNode:
             else:
                 c.unsolicited_acks += 1
 
-    def _ride_through_gap(self, t: int, m) -> None:
-        """Samples lost since the last one the core flew (a gap of whole periods, shorter than the
-        hold time): run the core through them first, see ControllerCore.ride_through."""
-        if self.last_normal is None or self.dt_us is None:
-            return
-        t_prev, m_prev = self.last_normal
-        periods, rest = divmod(t - t_prev, self.dt_us)
-        lost = periods - 1
-        if rest == 0 and 0 < lost and lost * self.dt_us <= self.failsafe.hold_s * 1e6:
-            self.core.ride_through(m_prev, m, lost)
-            self.counters.ridden_through += lost
-
     def _count_state(self, kind: str, age_us: int) -> None:
-        # A state older than its sample is held (a slower state stream) or was lost on the way:
-        # either way the core flies on it, and it is not recovered (only HIL_SENSOR is re-sent).
-        c = self.counters
-        if kind == HIL:
-            c.state_from_hil_state += 1
-        elif kind == ATTITUDE:
-            c.state_from_attitude += 1
-        else:
-            c.state_from_estimate += 1
-        c.state_age_max_us = max(c.state_age_max_us, age_us)
-        c.stale_state += int(age_us > 0)
-        c.state_source_switches = self.states.switches
+        self.counters.count_state(kind, age_us, self.states.switches)
 
     def on_hil_sensor(self, msg: Any) -> None:
         """One sample in, exactly one HIL_ACTUATOR_CONTROLS out."""
@@ -289,6 +273,7 @@ class ControllerNode:
             # a repeated sample (re-sent, or duplicated on the way): the same answer again
             c.duplicates += 1
             self._reply(t, self.answers[t])
+            self._logged(msg)
             return
         if self.last_sample_usec is not None and t < self.last_sample_usec:
             # older than the newest sample and never seen (reordered on the way): answered, so that
@@ -296,6 +281,7 @@ class ControllerNode:
             # guard drops such samples as time_backwards; a replayed capture may still hold them.)
             c.out_of_order += 1
             self._reply(t, self.last_omega)
+            self._logged(msg)
             return
         previous = self.last_sample_usec
         self.last_sample_usec = t
@@ -314,6 +300,7 @@ class ControllerNode:
 
         omega, updated, saturated = self.hover_omega, False, False
         telemetry = None
+        disarmed = False
         if not self.arming.armed:
             omega = self.idle_omega
             mode = self.supervisor.mode
@@ -326,23 +313,24 @@ class ControllerNode:
             state, age_us = self.states.latest(t)
             estimate = None if state is None else StateEstimate(state.euler_nwu_rad, state.pos_nwu_m, state.vel_nwu_m_s)
             decision = self.supervisor.step(t, imu.omega_flu_rad_s, imu.specific_force_flu_m_s2, estimate, age_us)
-            self._on_transition(t, decision)
+            node_failsafe.on_transition(self, t, decision)
             mode = decision.mode
             if mode == MODE_NORMAL:
-                np.copyto(self.core.setpoint_m, self.supervisor.returning_setpoint(self.core.setpoint_m, self.dt_us))
+                setpoint = self.supervisor.returning_setpoint(self.core.setpoint_m, self.dt_us)
+                if setpoint is not self.core.setpoint_m:  # on its way back after a failsafe
+                    np.copyto(self.core.setpoint_m, setpoint)
                 state, moved = self.states.propagated(state, imu.omega_flu_rad_s, t)
                 c.propagated_state += int(moved)
                 m = codec.measurement_from(imu, state)
-                self._ride_through_gap(t, m)
+                node_failsafe.ride_through_gap(self, t, m)
                 cmd = self.core.update(m)
                 self.last_normal = (t, m)
                 omega, updated, saturated = cmd.omega_rad_s, True, bool(cmd.saturated)
                 telemetry = self.core.telemetry
-                if self.arming.after_update(self.core, t, self.first_sample_usec):
-                    self._send_heartbeat()  # disarmed: say so at once
+                # before the answer, which says whether the vehicle is armed; its HEARTBEAT after it
+                disarmed = self.arming.after_update(self.core, t, self.first_sample_usec)
                 c.core_updates += 1
                 c.saturated += int(saturated)
-                self.last_normal_omega = np.array(omega, dtype=float)
             elif mode == MODE_STARTUP:
                 c.hover_replies_no_state += 1
             elif mode == MODE_HOLD:
@@ -353,6 +341,14 @@ class ControllerNode:
                 omega = decision.omega_rad_s
                 c.failsafe_samples += 1
 
+        # The answer first: the simulator waits for it (lockstep), and what follows, which does not
+        # change it, then runs while the simulator steps on the other core.
+        self._reply(t, omega)
+        self._logged(msg)
+        if updated:
+            self.last_normal_omega = np.array(omega, dtype=float)
+        if disarmed:
+            self._send_heartbeat()  # disarmed: say so at once
         if self.next_heartbeat_usec is None or t >= self.next_heartbeat_usec:
             self._send_heartbeat()
             self.next_heartbeat_usec = t + HEARTBEAT_PERIOD_US
@@ -360,38 +356,7 @@ class ControllerNode:
         self.answers[t] = self.last_omega
         if len(self.answers) > ANSWER_MEMORY:
             del self.answers[next(iter(self.answers))]  # dicts keep insertion order: the oldest
-        self._reply(t, self.last_omega)
         self.record.add(t, telemetry, self.last_omega, updated, saturated, mode, self.counters.session_resets)
-
-    # -- failsafe --------------------------------------------------------------------------------
-    def _on_transition(self, t: int, d: sv.Decision) -> None:
-        """Count and log the supervisor's transitions; on a recovery, rebuild the core."""
-        fs, c = self.failsafe, self.counters
-        at = f"at t = {t * 1e-6:.3f} s"
-        if d.event == sv.HOLD:
-            c.hold_entries += 1
-            if c.hold_entries <= 10:
-                self.log(f"{d.detail} {at}: holding the last command (failsafe after "
-                         f"{(fs.state_timeout_s + fs.hold_s) * 1e3:.0f} ms)")
-        elif d.event == sv.HOLD_OVER:
-            self.log(f"fresh state again {at}: hold over")
-        elif d.event in (sv.FAILSAFE, sv.RECAPTURE):
-            c.failsafe_entries += 1
-            if d.event == sv.RECAPTURE:
-                c.recapture_starts += 1
-                self.log(f"{d.detail} {at}: braking to a stop before a fresh core takes over")
-            elif c.failsafe_entries <= 10:
-                self.log(f"failsafe {at} ({d.detail}): level attitude, descending at "
-                         f"{fs.descent_rate_m_s:g} m/s on the IMU alone")
-        elif d.event == sv.RECOVERED:
-            # Re-capture: the fresh core starts with its set point where the vehicle is, and the
-            # set point then returns to the scenario's at return_speed_m_s (Supervisor.returning_setpoint).
-            # Written in place: the core's kernel holds this very array.
-            self._make_core(self.dt_us)
-            np.copyto(self.core.setpoint_m, d.setpoint_m)
-            c.recoveries += 1
-            self.log(f"{d.detail} {at}: failsafe over, a fresh core holds {np.round(self.core.setpoint_m, 3).tolist()} m "
-                     f"and returns to the set point at {fs.return_speed_m_s:g} m/s")
 
     @property
     def peer_ids(self) -> tuple[int, int] | None:
@@ -412,8 +377,10 @@ class ControllerNode:
     def deliver(self, msg: Any) -> None:
         """An accepted message (``run`` reads through the guard): a new session resets first.
         With a FirstSender allow-list (``identity.py``) the first sensor message pins the peer."""
-        if self.pin_gate is not None:
-            for m in self.pin_gate.admit(msg):
+        gate = self.pin_gate
+        if gate is not None and (gate.allow.pinned is None
+                                 or (msg.get_srcSystem(), msg.get_srcComponent()) != gate.allow.pinned):
+            for m in gate.admit(msg):  # before the pin, or (a datagram that came before it) another sender
                 self._deliver(m)
             return
         self._deliver(msg)
@@ -449,8 +416,20 @@ class ControllerNode:
             self.request.reset()
 
     def _reply(self, t_usec: int, omega: np.ndarray) -> None:
-        self.conn.mav.send(codec.encode_actuator_controls(t_usec, omega, self.vehicle, armed=self.arming.armed, lockstep=True))
+        """Pack and send the answer (pymavlink: CRC, signature); its --tlog record waits for ``_logged``."""
+        msg = codec.encode_actuator_controls(t_usec, omega, self.vehicle, armed=self.arming.armed, lockstep=True)
+        write_frames(self.conn, [msg])
+        self._unlogged.append(msg)
         self.counters.replies += 1
+
+    def _logged(self, sample: Any) -> None:
+        """After the answer: the --tlog records of what came in up to ``sample`` and of the answer,
+        in the order they crossed the link (received, then sent)."""
+        if self.receiver is not None:
+            self.receiver.post(upto=sample)
+        if self._unlogged:
+            sent(self.conn, self._unlogged)
+            self._unlogged.clear()
 
     # -- the loop ------------------------------------------------------------------------------
     def run(self, max_runtime_s: float | None = None, link_timeout_s: float = 5.0) -> str:
@@ -464,7 +443,7 @@ class ControllerNode:
         """
         start = time.monotonic()
         self.start_wall = start
-        receiver = Receiver(self.conn, self.guard)
+        self.open_receiver()
         ticker = StatusTicker(self.status_every_s, self.log, self.status_line)
         while True:
             now = time.monotonic()
@@ -481,54 +460,33 @@ class ControllerNode:
             ticker.maybe(now)
             self._housekeeping(now)
             try:
-                for msg in receiver.poll(0.1):
-                    self.deliver(msg)
+                self.serve_once(0.1)
             except LinkClosed as exc:
                 self.log(str(exc))
                 self.exit_reason = "link-closed"
                 break
         return self.exit_reason
 
-    def status_line(self) -> str:
-        c = self.counters
-        up = 0.0 if self.start_wall is None else time.monotonic() - self.start_wall
-        return (f"status: {up:.0f} s, {c.samples} samples ({c.core_updates} core, {c.hold_samples} hold, "
-                f"{c.failsafe_samples} failsafe), mode {MODE_NAMES[self.mode]}; {self.guard.status_text()}")
+    def open_receiver(self) -> Receiver:
+        """``run``'s way in: guarded, and the tlog records of what came in posted after each answer."""
+        self.receiver = Receiver(self.conn, self.guard, defer_posts=True)
+        return self.receiver
+
+    def serve_once(self, timeout_s: float) -> None:
+        """One read of ``run``'s loop: wait up to timeout_s, handle what is accepted (answering each
+        sample at once), then post the tlog records of what no answer followed."""
+        for msg in self.receiver.poll(timeout_s):
+            self.deliver(msg)
+        self.receiver.post()
 
     # -- outputs -------------------------------------------------------------------------------
+    def status_line(self) -> str:
+        """The periodic status line on stderr (``node_report.status_line``)."""
+        return node_report.status_line(self)
+
     def summary(self) -> dict:
-        c = self.counters
-        return {
-            "observer": self.observer,
-            "scenario": self.scenario.name,
-            "state_source": self.state_source,
-            "dt_us": self.dt_us,
-            "rate_hz": None if self.dt_us is None else 1e6 / self.dt_us,
-            "exit_reason": self.exit_reason,
-            "first_sample_usec": self.first_sample_usec,
-            "last_sample_usec": self.last_sample_usec,
-            "hil_state_requested": self.request_hil_state_us is not None,
-            "hil_state_request_acked": self.request is not None and self.request.acked,
-            "home": self.home if isinstance(self.home, str) else dataclasses.asdict(self.home),
-            "counters": {k: v for k, v in vars(c).items()},
-            "failsafe": {
-                "entries": c.failsafe_entries,
-                "samples": c.failsafe_samples,
-                "hold_entries": c.hold_entries,
-                "hold_samples": c.hold_samples,
-                "recoveries": c.recoveries,
-                "mode": MODE_NAMES[self.mode],
-                "params": dataclasses.asdict(self.failsafe),
-            },
-            "link": self.guard.summary(),
-            "altitude_check": None if self.states.altitude is None else self.states.altitude.summary(),
-            "hil_state_alt": self.states.hil_state_alt,
-            "position_gate": None if self.states.position_gate is None else self.states.position_gate.summary(),
-            "armed": self.arming.armed,
-            "landing_usec": self.arming.landing_usec,
-            "disarmed_usec": self.arming.disarmed_usec,
-            "peer": {"allow": str(self.guard.allow), "pinned": None if self.peer_ids is None else list(self.peer_ids)},
-        }
+        """The --json summary (``node_report.summary``)."""
+        return node_report.summary(self)
 
     def record_arrays(self) -> dict[str, np.ndarray]:
         """The record (``node_record.NodeRecord.arrays``): one row per distinct sample answered."""
