@@ -111,11 +111,16 @@ def omega_from_control(control, vehicle: VehicleParams) -> np.ndarray:
     clipped to ``control_range``: the inverse of ``control_from_omega``."""
     am, w_max = vehicle.actuator, vehicle.omega_max_rad_s
     lo, hi = control_range(vehicle)
-    c = _clip(control, lo, hi)
     if am.map == "speed-linear":
         w0 = am.omega_offset_rad_s
-        return w0 + c * (w_max - w0)
-    return w_max * np.sqrt(_thrust_fraction(c, am))
+        span = w_max - w0
+        c = np.asarray(control, dtype=float)
+        if c.ndim == 1:
+            # one command (the simulator decodes one per answer): the same arithmetic on Python
+            # floats, at a third of the cost of numpy's on 4 elements
+            return np.array([w0 + min(max(x, lo), hi) * span for x in c.tolist()])
+        return w0 + _clip(c, lo, hi) * span
+    return w_max * np.sqrt(_thrust_fraction(_clip(control, lo, hi), am))
 
 
 def thrust_from_control(control, vehicle: VehicleParams) -> np.ndarray:

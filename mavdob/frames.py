@@ -27,12 +27,33 @@ def flip_yz(v) -> np.ndarray:
     return np.asarray(v, dtype=float) * _FLIP_YZ
 
 
-def euler_nwu_to_ned(euler_rad) -> np.ndarray:
-    """ZYX Euler angles (phi, theta, psi) of FLU in NWU -> of FRD in NED.  Involution."""
-    phi, theta, psi = np.asarray(euler_rad, dtype=float).tolist()
+def _floats3(v) -> tuple | list:
+    """Three Python floats of an array or a sequence (an array through tolist, which is cheaper
+    than float() of each element; a tuple without building an array for it)."""
+    if isinstance(v, np.ndarray):
+        return np.asarray(v, dtype=float).tolist()
+    x, y, z = v
+    return float(x), float(y), float(z)
+
+
+def flip_yz_floats(v) -> list[float]:
+    """``flip_yz`` as a list of Python floats: for the fields of a message, which take floats, where
+    an array product and a conversion of each element back cost more than the two negations."""
+    x, y, z = _floats3(v)
+    return [x, -y, -z]
+
+
+def euler_nwu_to_ned_floats(euler_rad) -> tuple[float, float, float]:
+    """``euler_nwu_to_ned`` as Python floats (phi, theta, psi), rad: for the fields of a message."""
+    phi, theta, psi = _floats3(euler_rad)
     # wrap_pi's formula on a Python float: the compiled wrap_pi costs more to call than to compute
     # (this runs for every message that carries angles, both ways)
-    return np.array([phi, -theta, (math.pi - psi) % _TWO_PI - math.pi])
+    return phi, -theta, (math.pi - psi) % _TWO_PI - math.pi
+
+
+def euler_nwu_to_ned(euler_rad) -> np.ndarray:
+    """ZYX Euler angles (phi, theta, psi) of FLU in NWU -> of FRD in NED.  Involution."""
+    return np.array(euler_nwu_to_ned_floats(euler_rad))
 
 
 euler_ned_to_nwu = euler_nwu_to_ned

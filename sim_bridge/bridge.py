@@ -204,6 +204,9 @@ class SimBridge:
         self.ticker = StatusTicker(options.status_every_s, self.log, self.status_line)
         self.record = FlightRecord()
         self.rows = self.record.rows  # per-step lists, appended to as the run goes
+        # the last step's command row (FlightRecord.add_command's arguments), recorded after the
+        # next sample's send (_after_send) rather than on the way to it
+        self._unrecorded: tuple | None = None
 
     # -- time ----------------------------------------------------------------------------------
     def time_usec(self, k: int) -> int:
@@ -406,13 +409,11 @@ class SimBridge:
                     self.log(f"no answer newer than sample time_usec={cmd.time_usec} for {age_us * 1e-6:.3f} s "
                              f"(hold time {self.options.hold_time_s:g} s): idling the rotors at "
                              f"{self.idle_omega[0]:g} rad/s")
-            self.rows["idle"].append(True)
             return codec.ActuatorCommand(cmd.time_usec, self.idle_omega.copy(), armed=True, lockstep=cmd.lockstep)
         if self.idling:
             self.idling = False
             if self.counters.idle_episodes <= 10:
                 self.log(f"answers again (sample time_usec={cmd.time_usec}): rotors commanded again")
-        self.rows["idle"].append(False)
         return cmd
 
     def _apply(self, cmd: codec.ActuatorCommand) -> None:
@@ -431,8 +432,18 @@ class SimBridge:
         finally:
             model.w_min = w_min
 
-    def _record(self, k: int) -> None:
+    def _after_send(self, k: int) -> None:
+        """What sample k's send does not wait for, done while the controller works on it: the last
+        step's command row, sample k's state row, and the noise of sample k + 1 drawn ahead
+        (``Simulator.draw_noise``: the same draws, in the same order)."""
+        self._flush_record()
         self.record.add_state(self.time_usec(k), self.sim.state)
+        self.sim.draw_noise()
+
+    def _flush_record(self) -> None:
+        if self._unrecorded is not None:
+            self.record.add_command(*self._unrecorded)
+            self._unrecorded = None
 
     def _diverged(self) -> bool:
         # plain float comparisons: this runs every step, and numpy's reductions on 3 elements cost
@@ -474,7 +485,7 @@ class SimBridge:
                 bundle = self.sample_messages(k, m)
                 self.max_sent_k = k
                 self._send_sample(bundle)
-                self._record(k)  # after the send: it overlaps with the controller's work
+                self._after_send(k)  # after the send: it overlaps with the controller's work
                 if not self.first_reply:
                     self._wait_first_reply(bundle, start)
                     self.first_reply_wall = time.monotonic()
@@ -489,12 +500,9 @@ class SimBridge:
                     self._wait_lockstep(bundle)
                 if not realtime and self.fresh is not None:
                     self.held = self.fresh
-                self.rows["cmd_t_usec"].append(self.held.time_usec)
-                self.rows["armed"].append(self.held.armed)
                 if self.diverged_check_and_step():
                     code = 1
                     break
-                self.rows["omega_applied"].append(self.sim.omega_cmd.copy())
                 self.counters.steps += 1
             else:
                 self.status = "completed"
@@ -515,21 +523,26 @@ class SimBridge:
             self.wall_time_s = end - start
             if self.first_reply_wall is not None:
                 self.flight_time_s = end - self.first_reply_wall
+            self._flush_record()
             self.record.trim()
         return code
 
     def diverged_check_and_step(self) -> bool:
-        """Step with the held command; True (and status 'diverged') if the vehicle has left hover."""
+        """Step with the held command; True (and status 'diverged') if the vehicle has left hover.
+        The step's command row is kept for ``_after_send`` (none when the step failed: the
+        record then ends at the step before)."""
+        held = self.held
         try:
             self._apply(self._command_for_step())
         except FloatingPointError as exc:
             self.log(str(exc))
             self.status = "diverged"
             return True
+        # Simulator.step makes omega_cmd afresh each period: kept without a copy
+        self._unrecorded = (held.time_usec, held.armed, self.idling, self.sim.omega_cmd)
         if self._diverged():
             self.log(f"diverged at t = {self.sim.t_s:.3f} s")
             self.status = "diverged"
-            self.rows["omega_applied"].append(self.sim.omega_cmd.copy())
             return True
         return False
 

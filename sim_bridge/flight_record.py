@@ -12,8 +12,8 @@ KEYS = ("t_usec", "pos_nwu", "vel_nwu", "euler_nwu", "omega_rotor", "omega_appli
 
 
 class FlightRecord:
-    """Per-step lists, appended to as the run goes (``add_state`` at each sample, the command
-    columns when it is applied), turned into arrays once at the end."""
+    """Per-step lists, appended to as the run goes (``add_state`` at each sample, ``add_command``
+    once it is applied), turned into arrays once at the end."""
 
     def __init__(self):
         self.rows: dict[str, list] = {k: [] for k in KEYS}
@@ -27,6 +27,17 @@ class FlightRecord:
         r["vel_nwu"].append(state[3:6].copy())
         r["euler_nwu"].append(state[6:9].copy())
         r["omega_rotor"].append(state[12:16].copy())
+
+    def add_command(self, cmd_t_usec: int, armed: bool, idle: bool, omega_applied) -> None:
+        """The command applied over the step of the last ``add_state``: which sample it answered
+        (-1: the initial hover command), whether it was armed, whether the rotors idled instead,
+        and the rotor speeds held (rad/s, after the model's clamp; an array the caller no longer
+        writes to: kept as it is, not copied)."""
+        r = self.rows
+        r["cmd_t_usec"].append(cmd_t_usec)
+        r["armed"].append(armed)
+        r["idle"].append(idle)
+        r["omega_applied"].append(omega_applied)
 
     def trim(self) -> None:
         """Keep whole rows only (a run stopped between recording and stepping leaves a partial one)."""

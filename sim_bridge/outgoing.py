@@ -9,11 +9,12 @@ attitude and position only.
 
 from __future__ import annotations
 
+import math
 from typing import Callable
 
 import numpy as np
 
-from mavdob.frames import euler_nwu_to_ned, rotation_zyx
+from mavdob.frames import euler_nwu_to_ned_floats
 from mavdob.link import codec
 
 from .sensors import isa_pressure_hpa, isa_temperature_c, magnetometer_frd_gauss, pressure_altitude_m
@@ -75,16 +76,19 @@ def heartbeat():
 def sensor_extras(state: np.ndarray, home: codec.GeoPoint) -> codec.SensorExtras:
     """Magnetometer, barometer, temperature, airspeed: noise-free, from the true state (NWU/FLU:
     position m, velocity m/s, Euler angles rad at state[0:3], [3:6], [6:9])."""
-    # Python floats, not numpy scalars: this runs for every sample, on the lockstep chain
-    phi, theta, psi = state[6:9].tolist()
-    altitude = home.alt_m + float(state[2])  # NWU z is up
+    # Python floats, not numpy: this runs for every sample, on the lockstep chain between the
+    # answer's arrival and the next sample's send
+    _, _, z, vx, vy, vz, phi, theta, psi = state[:9].tolist()
+    altitude = home.alt_m + z  # NWU z is up
     p_hpa = isa_pressure_hpa(altitude)
     t_c = isa_temperature_c(altitude)
     rho = p_hpa * 100.0 / (ISA_GAS_CONSTANT_J_KG_K * (t_c + 273.15))
-    u_forward = float(rotation_zyx(phi, theta, psi)[:, 0] @ state[3:6])  # body x velocity (R^T v)[0], still air
-    euler = (phi, theta, psi)
+    # body x velocity in still air: (R^T v)[0] = R[:, 0] . v, R[:, 0] = (cos psi cos theta,
+    # sin psi cos theta, -sin theta) as frames.rotation_zyx has it
+    ct = math.cos(theta)
+    u_forward = math.cos(psi) * ct * vx + math.sin(psi) * ct * vy - math.sin(theta) * vz
     return codec.SensorExtras(
-        mag_frd_gauss=magnetometer_frd_gauss(euler_nwu_to_ned(euler).tolist()),
+        mag_frd_gauss=magnetometer_frd_gauss(euler_nwu_to_ned_floats((phi, theta, psi))),
         abs_pressure_hpa=p_hpa,
         diff_pressure_hpa=0.5 * rho * u_forward * u_forward / 100.0,
         pressure_alt_m=pressure_altitude_m(p_hpa),

@@ -78,13 +78,12 @@ def measurement(t_s: float, values: np.ndarray) -> Measurement:
     )
 
 
-_EARTH_FIELD_NED = np.array(EARTH_FIELD_NED_GAUSS)  # made once: this runs every sample
-
-
-def magnetometer_frd_gauss(euler_ned_rad) -> np.ndarray:
-    """Earth's field (EARTH_FIELD_NED_GAUSS) seen in the FRD body of a vehicle with NED Euler angles."""
-    R = rotation_zyx(*euler_ned_rad)  # FRD -> NED, same ZYX convention
-    return R.T @ _EARTH_FIELD_NED
+def magnetometer_frd_gauss(euler_ned_rad) -> list[float]:
+    """Earth's field (EARTH_FIELD_NED_GAUSS) seen in the FRD body of a vehicle with NED Euler
+    angles: R^T b, as Python floats (the simulator sends it with every sample)."""
+    R = rotation_zyx(*euler_ned_rad).tolist()  # FRD -> NED, same ZYX convention
+    bn, be, bd = EARTH_FIELD_NED_GAUSS
+    return [R[0][i] * bn + R[1][i] * be + R[2][i] * bd for i in range(3)]
 
 
 def isa_pressure_hpa(altitude_m: float) -> float:

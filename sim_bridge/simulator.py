@@ -98,6 +98,8 @@ class Simulator:
         ref = scenario.reference
         self.state = self.model.initial_state(ref.initial_position_m, ref.initial_euler_rad)
         self.omega_cmd = self.state[12:16].copy()
+        self.h_s = self.dt_s / self.substeps  # the RK4 step
+        self._normals: np.ndarray | None = None  # the next sample's noise, when drawn ahead (draw_noise)
         # The scenario's [link_delay], drawn from a child of rng (the sensor noise stream stays the same)
         self.link = (LinkDelay(scenario.link_delay, self.dt_s, scenario.steps, link_generator(rng))
                      if scenario.link_delay.enabled else None)
@@ -135,12 +137,25 @@ class Simulator:
         derivative(self.state, self.omega_cmd, d, m.constants, m.alloc, m.spin, dx)
         return dx[3:6]
 
+    def draw_noise(self) -> None:
+        """Draw the next sample's sensor noise now (15 normals), for the next ``measure``: the same
+        draws in the same order as ``measure`` alone makes, ahead of time.  The MAVLink bridge calls
+        it after a sample's send, while the controller works, so that the draw is off the lockstep
+        chain.  Idempotent until the next ``measure``."""
+        if self._normals is None:
+            self._normals = self.sensors.rng.standard_normal(15)
+
     def measure(self) -> Measurement:
         """What the sensors read now (``SensorModel.measure`` of ``acceleration_world``, in one call)."""
-        t, m, s = self.t_s, self.model, self.sensors
+        t, m, s = self.step_count * self.dt_s, self.model, self.sensors  # t_s, inline
+        normals = self._normals
+        if normals is None:
+            normals = s.rng.standard_normal(15)
+        else:
+            self._normals = None
         d, values = np.empty(6), np.empty(15)
         sample(self.state, self.omega_cmd, t, m.constants, m.alloc, m.spin, self.disturbance.waves,
-               self.disturbance.gains, s.rng.standard_normal(15), s.std, s.accel_bias, s.gyro_bias, s.g, d, values)
+               self.disturbance.gains, normals, s.std, s.accel_bias, s.gyro_bias, s.g, d, values)
         self.disturbance.keep(t, d)  # the log asks for D(t) next
         return measurement(t, values)
 
@@ -152,19 +167,20 @@ class Simulator:
     def step(self, omega_cmd_rad_s) -> None:
         """Hold the rotor commands for one control period (the simulator's own disturbance).  With a
         [link_delay], the command computed from this period's sample goes onto the link instead, and
-        the period flies the commands that arrive in it (``link_delay.py``)."""
+        the period flies the commands that arrive in it (``link_delay.py``).  ``omega_cmd`` (the
+        commands as held, after the clamp) is a new array each period: a caller may keep it."""
         m, d = self.model, self.disturbance
         cmd, state = np.asarray(omega_cmd_rad_s, dtype=float), np.empty(N_STATE)
-        h_s, lo, hi = self.dt_s / self.substeps, float(m.w_min), float(m.w_max)
+        t_s, h_s, lo, hi = self.step_count * self.dt_s, self.h_s, float(m.w_min), float(m.w_max)
         if self.link is None:
-            self.omega_cmd = np.empty(4)
-            finite = advance(self.state, cmd, self.t_s, h_s, self.substeps, lo, hi, m.constants, m.alloc, m.spin,
-                             d.waves, d.gains, self.omega_cmd, state)
+            self.omega_cmd = held = np.empty(4)
+            finite = advance(self.state, cmd, t_s, h_s, self.substeps, lo, hi, m.constants, m.alloc, m.spin,
+                             d.waves, d.gains, held, state)
         else:
-            self.link.send(self.step_count, self.t_s, cmd)
+            self.link.send(self.step_count, t_s, cmd)
             self.omega_cmd = self.omega_cmd.copy()  # the held command carries over
             _, link, pend_t, pend_k, pend_cmd = self.link.arrays()
-            finite = advance_delayed(self.state, self.t_s, h_s, self.substeps, lo, hi, m.constants, m.alloc, m.spin,
+            finite = advance_delayed(self.state, t_s, h_s, self.substeps, lo, hi, m.constants, m.alloc, m.spin,
                                      d.waves, d.gains, link, pend_t, pend_k, pend_cmd, self.omega_cmd, state)
         self.state = state
         self.step_count += 1

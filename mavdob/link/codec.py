@@ -45,7 +45,9 @@ from mavdob.frames import (
     euler_from_quaternion,
     euler_ned_to_nwu,
     euler_nwu_to_ned,
+    euler_nwu_to_ned_floats,
     flip_yz,
+    flip_yz_floats,
     quaternion_from_euler,
     rotation_zyx,
 )
@@ -211,14 +213,15 @@ class SensorExtras:
 
 def encode_hil_sensor(time_usec: int, m: Measurement, extras: SensorExtras) -> mavlink2.MAVLink_hil_sensor_message:
     """HIL_SENSOR: accelerometer (specific force) and gyro of ``m`` turned FLU -> FRD, plus ``extras``."""
-    f = flip_yz(m.specific_force_body_m_s2)
-    w = flip_yz(m.omega_body_rad_s)
-    mag = extras.mag_frd_gauss
+    # Python floats throughout (frames.*_floats): the simulator builds this for every sample
+    fx, fy, fz = flip_yz_floats(m.specific_force_body_m_s2)
+    wx, wy, wz = flip_yz_floats(m.omega_body_rad_s)
+    mx, my, mz = np.asarray(extras.mag_frd_gauss, dtype=float).tolist()
     return mavlink2.MAVLink_hil_sensor_message(
         int(time_usec),
-        float(f[0]), float(f[1]), float(f[2]),
-        float(w[0]), float(w[1]), float(w[2]),
-        float(mag[0]), float(mag[1]), float(mag[2]),
+        fx, fy, fz,
+        wx, wy, wz,
+        mx, my, mz,
         float(extras.abs_pressure_hpa), float(extras.diff_pressure_hpa),
         float(extras.pressure_alt_m), float(extras.temperature_c),
         int(extras.fields_updated),
@@ -279,12 +282,9 @@ class StateSample:
 
 def encode_attitude(time_usec: int, m: Measurement) -> mavlink2.MAVLink_attitude_message:
     """ATTITUDE: ZYX Euler angles of FRD in NED and FRD body rates; time_boot_ms = time_usec // 1000."""
-    e = euler_nwu_to_ned(m.euler_rad)
-    w = flip_yz(m.omega_body_rad_s)
-    return mavlink2.MAVLink_attitude_message(
-        (int(time_usec) // 1000) & 0xFFFFFFFF,
-        float(e[0]), float(e[1]), float(e[2]), float(w[0]), float(w[1]), float(w[2]),
-    )
+    e = euler_nwu_to_ned_floats(m.euler_rad)
+    w = flip_yz_floats(m.omega_body_rad_s)
+    return mavlink2.MAVLink_attitude_message((int(time_usec) // 1000) & 0xFFFFFFFF, *e, *w)
 
 
 def decode_attitude(msg) -> tuple[np.ndarray, np.ndarray]:
@@ -294,12 +294,9 @@ def decode_attitude(msg) -> tuple[np.ndarray, np.ndarray]:
 
 def encode_local_position_ned(time_usec: int, m: Measurement) -> mavlink2.MAVLink_local_position_ned_message:
     """LOCAL_POSITION_NED: position and velocity of ``m`` turned NWU -> NED (origin = the NWU origin)."""
-    p = flip_yz(m.pos_world_m)
-    v = flip_yz(m.vel_world_m_s)
-    return mavlink2.MAVLink_local_position_ned_message(
-        (int(time_usec) // 1000) & 0xFFFFFFFF,
-        float(p[0]), float(p[1]), float(p[2]), float(v[0]), float(v[1]), float(v[2]),
-    )
+    p = flip_yz_floats(m.pos_world_m)
+    v = flip_yz_floats(m.vel_world_m_s)
+    return mavlink2.MAVLink_local_position_ned_message((int(time_usec) // 1000) & 0xFFFFFFFF, *p, *v)
 
 
 def decode_local_position_ned(msg) -> tuple[np.ndarray, np.ndarray]:
