@@ -6,8 +6,12 @@ Per sample k (time_usec = TIME_ORIGIN_USEC + k * dt_us, dt_us = round(1e6 / rate
   2. send, in this order: HEARTBEAT (1 Hz of sim time), HIL_GPS (10 Hz), HIL_STATE_QUATERNION
      (only once requested), ATTITUDE and LOCAL_POSITION_NED (at their rates; not in the px4
      profile), and HIL_SENSOR last: it is the controller's trigger.  All in ONE UDP datagram
-     (``connection.send_frames``; ``--one-frame-per-datagram``: one each), and the step's record
-     and counters after it, while the controller works;
+     (``connection.send_frames``; ``--one-frame-per-datagram``: one each).  After the send,
+     while the controller works (``_after_send``): the counters, the record rows of the last step
+     and of this sample, the noise of the next sample (``Simulator.draw_noise``), pymavlink's
+     bookkeeping and the --tlog record of what was received (``Receiver.defer_posting``).  On
+     the way from an answer to the next send there is only what the next sample depends on:
+     the guard's checks and decode of the answer, the step, the sensors and the messages;
   3. lockstep: wait for the HIL_ACTUATOR_CONTROLS whose time_usec equals this HIL_SENSOR's; other
      answers are counted as stale and ignored.  realtime: wait for the wall clock, applying the
      newest answer received; a sample whose answer has not arrived when its period ends is
@@ -44,12 +48,13 @@ functions of the true state (sensors.py has no noise model for them).
 Rotors.  controls[0..3] are rotors 1..4 in the airframe's order (airframe.py), c = omega / omega_max
 (codec.omega_to_control).  A command without MAV_MODE_FLAG_SAFETY_ARMED stops the rotors: omega = 0.
 
-Input.  Everything received goes through ``mavdob/link/connection.py``'s ``Receiver`` and the
-simulator's ``mavdob.link.guard.InboundGuard``.  Only the allow-listed controller (default 1:1) may
-command the rotors.  HIL_ACTUATOR_CONTROLS must answer a sample that was sent (else
-unexpected_reply) and carry finite controls in [-1, 1].  COMMAND_LONG is honoured only for
-MAV_CMD_SET_MESSAGE_INTERVAL of the streams above.  Other commands are refused, counted and
-answered MAV_RESULT_DENIED.  Every other message type is dropped and counted.
+Input (``incoming.py``).  Everything received goes through ``mavdob/link/connection.py``'s
+``Receiver`` and the simulator's ``mavdob.link.guard.InboundGuard``.  Only the allow-listed
+controller (default 1:1) may command the rotors.  HIL_ACTUATOR_CONTROLS must answer a sample that
+was sent (else unexpected_reply) and carry finite controls in [-1, 1].  COMMAND_LONG is honoured
+only for MAV_CMD_SET_MESSAGE_INTERVAL of the streams above.  Other commands are refused, counted
+and answered MAV_RESULT_DENIED.  Every other message type is dropped and counted.  The counters
+and the --json summary are in ``report.py``.
 
 No answer (``hold_time_s``, default 0.2 s of sim time).  The command applied is the newest answer.
 Once the current sample is more than hold_time_s newer than the sample that answer was for, the
@@ -71,7 +76,7 @@ import dataclasses
 import math
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Callable
 
 import numpy as np
@@ -79,15 +84,16 @@ import numpy as np
 from mavdob.link import codec
 from mavdob.config import Scenario
 from mavdob.link.connection import LinkClosed, Receiver, peer_known, send_frames
-from mavdob.link.guard import DEFAULT_SIMULATOR_ALLOW, REFUSED_COMMAND, SIMULATOR, AllowList, InboundGuard, StatusTicker
+from mavdob.link.guard import DEFAULT_SIMULATOR_ALLOW, SIMULATOR, AllowList, InboundGuard, StatusTicker
 
-from .outgoing import MSG_HIL_STATE_QUATERNION, make_streams, sample_messages, set_interval  # noqa: F401 (the id: tests)
 from .flight_record import FlightRecord
+from .incoming import Incoming
+from .outgoing import MSG_HIL_STATE_QUATERNION, TIME_ORIGIN_USEC, make_streams, sample_messages  # noqa: F401 (the id: tests)
+from .report import BridgeCounters, status_line, summary  # noqa: F401 (BridgeCounters: part of this module's interface)
 from .simulator import Simulator
 
 SIM_SYSTEM_ID = 1
 SIM_COMPONENT_ID = 200  # the component id PX4's Gazebo bridge sends its HIL messages from
-TIME_ORIGIN_USEC = 1
 CLOCKS = ("lockstep", "realtime")
 PROFILES = ("default", "px4")
 DIVERGED_POSITION_M = 100.0  # as experiment.DIVERGED_POSITION_M: the vehicle has left hover for good
@@ -124,28 +130,7 @@ class BridgeOptions:
     one_frame_per_datagram: bool = False  # True: each message in a datagram of its own (connection.send_frames)
 
 
-@dataclass
-class BridgeCounters:
-    """What the bridge did, for its --json summary."""
-
-    steps: int = 0
-    replies: int = 0  # answers to the current sample (lockstep: the ones that advanced the clock)
-    stale_replies: int = 0  # answers to another sample (lockstep: ignored)
-    late_commands: int = 0  # realtime: answers that arrived after their sample's period
-    late_answers: int = 0  # realtime: samples whose answer was not in by the end of their period (late or never)
-    periods: int = 0  # realtime: samples whose period ended after the first answer (late_answers' denominator)
-    timeouts: int = 0  # lockstep waits that gave up after reply_timeout_s
-    missed_deadlines: int = 0  # realtime: samples that started more than one period late
-    resends: int = 0  # samples sent again: sample 0 until a first answer, then any unanswered one
-    disarmed_steps: int = 0
-    idle_steps: int = 0  # steps flown with idling rotors: no answer newer than hold_time_s
-    idle_episodes: int = 0
-    commands: dict = field(default_factory=dict)  # COMMAND_LONG command id -> count
-    sent: dict = field(default_factory=dict)
-    received: dict = field(default_factory=dict)
-
-
-class SimBridge:
+class SimBridge(Incoming):
     """Simulator + MAVLink link.  ``run()`` flies ``scenario.steps`` samples and returns an exit code."""
 
     def __init__(
@@ -195,6 +180,10 @@ class SimBridge:
         self.guard.reply_expected = self._sample_sent
         self.guard.on_drop = self._on_guard_drop
         self.receiver = Receiver(conn, self.guard) if conn is not None else None
+        if self.receiver is not None:
+            # pymavlink's post_message (and the --tlog record) of what arrives waits until the
+            # process would sleep: the answer is applied and the next sample sent first (_poll)
+            self.receiver.defer_posting = True
         # Who we speak as (mavdob-sim --source-id, or the scenario's [peer]): commands must name it or 0.
         self.ids = (SIM_SYSTEM_ID, SIM_COMPONENT_ID) if conn is None else (conn.mav.srcSystem, conn.mav.srcComponent)
         # [peer] needs_armed_heartbeat: the rotors obey only while the controller's last HEARTBEAT,
@@ -232,25 +221,11 @@ class SimBridge:
         return sample_messages(self.streams, k, self.time_usec(k), m, self.sim.state, self.options.home,
                                self.scenario.noise.position_std_m, self.scenario.peer.hil_state_alt)
 
-    # -- incoming ------------------------------------------------------------------------------
-    def _sample_sent(self, time_usec: int) -> bool:
-        """Whether ``time_usec`` is a sample this run has sent (what an answer may echo)."""
-        k, rest = divmod(time_usec - TIME_ORIGIN_USEC, self.dt_us)
-        return rest == 0 and 0 <= k <= self.max_sent_k
-
-    def _on_guard_drop(self, reason: str, msg, detail: str) -> None:
-        """A COMMAND_LONG from our controller that the guard refused still gets its COMMAND_ACK."""
-        if reason != REFUSED_COMMAND or msg is None or msg.get_type() != "COMMAND_LONG":
-            return
-        if not self._for_me(msg):
-            return
-        if self.conn is not None:
-            self._send(D.MAVLink_command_ack_message(msg.command, D.MAV_RESULT_DENIED, 0, 0,
-                                                     msg.get_srcSystem(), msg.get_srcComponent()))
-
     def _poll(self, timeout_s: float):
         """Every read goes through here: the guard's clock duties, the status line, the
-        controller-lost check, then the accepted messages."""
+        controller-lost check, then the accepted messages.  What was accepted before is posted to
+        pymavlink first (``Receiver.defer_posting``): the process is about to wait anyway."""
+        self.receiver.post_deferred()
         now = time.monotonic()
         self.guard.tick(now)
         self.ticker.maybe(now)
@@ -258,75 +233,6 @@ class SimBridge:
         if self.first_reply and silence is not None and silence >= self.options.controller_timeout_s:
             raise ControllerLost(f"nothing from the controller for {silence:.1f} s: giving up")
         return self.receiver.poll(timeout_s)
-
-    def status_line(self) -> str:
-        c = self.counters
-        k = max(self.max_sent_k, 0)
-        late = ""
-        if self.options.clock == "realtime":
-            late = f"{c.late_answers} answers later than a period ({100 * self._late_fraction():.1f} %), "
-        return (f"status: step {k}/{self.n_steps} (t = {k * self.dt_us * 1e-6:.2f} s), {c.replies} replies, {late}"
-                f"{c.timeouts} timeouts, {c.idle_steps} idle steps; {self.guard.status_text()}")
-
-    def _late_fraction(self) -> float:
-        c = self.counters
-        return c.late_answers / c.periods if c.periods else 0.0
-
-    def handle(self, msg) -> None:
-        kind = msg.get_type()
-        c = self.counters
-        c.received[kind] = c.received.get(kind, 0) + 1
-        if kind == "HIL_ACTUATOR_CONTROLS":
-            self._on_actuators(msg)
-        elif kind == "COMMAND_LONG":
-            self._on_command(msg)
-        elif kind == "HEARTBEAT" and self.scenario.peer.needs_armed_heartbeat:
-            # as jMAVSim's MAVLinkHILSystem: a HEARTBEAT without MAV_MODE_FLAG_SAFETY_ARMED disarms
-            armed = bool(msg.base_mode & D.MAV_MODE_FLAG_SAFETY_ARMED)
-            if armed != (self.armed_heartbeat_wall is not None):
-                self.log(f"controller HEARTBEAT: {'armed' if armed else 'disarmed'}")
-            self.armed_heartbeat_wall = time.monotonic() if armed else None
-
-    def _on_actuators(self, msg) -> None:
-        cmd = codec.decode_actuator_controls(msg, self.vehicle)
-        self.controller_lockstep_flag = cmd.lockstep
-        c = self.counters
-        if cmd.time_usec == self.current_usec:
-            c.replies += 1
-            self.fresh = cmd
-            self.first_reply = True
-        else:
-            c.stale_replies += 1
-            if self.options.clock == "realtime" and cmd.time_usec < self.current_usec:
-                c.late_commands += 1
-        if self.options.clock == "realtime" and cmd.time_usec >= self.held.time_usec:
-            # realtime applies the newest command received; an answer to an older sample never
-            # replaces a newer one
-            self.held = cmd
-
-    def _for_me(self, msg) -> bool:
-        return msg.target_system in (0, self.ids[0]) and msg.target_component in (0, self.ids[1])
-
-    def _heartbeat_arms(self) -> bool:
-        """[peer] needs_armed_heartbeat: whether the controller's HEARTBEAT arms the rotors now."""
-        peer = self.scenario.peer
-        if not peer.needs_armed_heartbeat:
-            return True
-        t = self.armed_heartbeat_wall
-        return t is not None and (peer.heartbeat_timeout_s <= 0 or time.monotonic() - t <= peer.heartbeat_timeout_s)
-
-    def _on_command(self, msg) -> None:
-        c = self.counters
-        c.commands[str(msg.command)] = c.commands.get(str(msg.command), 0) + 1
-        if not self._for_me(msg):
-            return
-        result = D.MAV_RESULT_UNSUPPORTED
-        if msg.command == D.MAV_CMD_SET_MESSAGE_INTERVAL:
-            result = self._set_interval(int(msg.param1), float(msg.param2))
-        self._send(D.MAVLink_command_ack_message(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
-
-    def _set_interval(self, msg_id: int, interval_us: float) -> int:
-        return set_interval(self.streams, msg_id, interval_us, self.dt_us, self.log)
 
     # -- the loop ------------------------------------------------------------------------------
     def _wait_for_peer(self) -> None:
@@ -525,6 +431,7 @@ class SimBridge:
                 self.flight_time_s = end - self.first_reply_wall
             self._flush_record()
             self.record.trim()
+            self.receiver.post_deferred()
         return code
 
     def diverged_check_and_step(self) -> bool:
@@ -547,48 +454,11 @@ class SimBridge:
         return False
 
     # -- outputs -------------------------------------------------------------------------------
+    def status_line(self) -> str:
+        return status_line(self)
+
     def summary(self) -> dict:
-        c = self.counters
-        return {
-            "status": self.status,
-            "scenario": self.scenario.name,
-            "seed": self.seed,
-            "clock": self.options.clock,
-            "profile": self.options.profile,
-            "source_id": list(self.ids),
-            "hil_state_alt": self.scenario.peer.hil_state_alt,
-            "needs_armed_heartbeat": self.scenario.peer.needs_armed_heartbeat,
-            "dt_us": self.dt_us,
-            "rate_hz": 1e6 / self.dt_us,
-            "steps_planned": self.n_steps,
-            "steps": c.steps,
-            "replies": c.replies,
-            "stale_replies": c.stale_replies,
-            "timeouts": c.timeouts,
-            "late_commands": c.late_commands,
-            # realtime: samples whose answer had not arrived by the end of their period (later, or never)
-            "late_answers": c.late_answers if self.options.clock == "realtime" else None,
-            "late_answer_fraction": self._late_fraction() if self.options.clock == "realtime" else None,
-            "missed_deadlines": c.missed_deadlines,
-            "resends": c.resends,
-            "disarmed_steps": c.disarmed_steps,
-            "idle_steps": c.idle_steps,
-            "controller_lockstep_flag": self.controller_lockstep_flag,
-            "wall_time_s": self.wall_time_s,
-            "flight_time_s": self.flight_time_s,
-            # the first step is excluded: it includes the wait for the controller's first answer
-            "steps_per_s": (c.steps - 1) / self.flight_time_s if self.flight_time_s > 0 and c.steps > 1 else None,
-            "streams": {s.name: s.period for s in self.streams.values()},
-            "counters": {"sent": c.sent, "received": c.received, "commands": c.commands},
-            "failsafe": {
-                "hold_time_s": self.options.hold_time_s,
-                "controller_timeout_s": self.options.controller_timeout_s,
-                "idle_steps": c.idle_steps,
-                "idle_episodes": c.idle_episodes,
-                "idle_omega_rad_s": float(self.idle_omega[0]),
-            },
-            "link": self.guard.summary(),
-        }
+        return summary(self)
 
     def record_arrays(self) -> dict[str, np.ndarray]:
         """The run's record (``flight_record.FlightRecord.arrays``), for --record."""

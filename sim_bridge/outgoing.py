@@ -22,6 +22,7 @@ from .sensors import isa_pressure_hpa, isa_temperature_c, magnetometer_frd_gauss
 ISA_GAS_CONSTANT_J_KG_K = 287.05  # J/(kg K), dry air (ISA)
 
 D = codec.DIALECT
+TIME_ORIGIN_USEC = 1  # time_usec of sample k is TIME_ORIGIN_USEC + k * dt_us: never 0 (bridge.py, "Time")
 MSG_HEARTBEAT = D.MAVLINK_MSG_ID_HEARTBEAT
 MSG_ATTITUDE = D.MAVLINK_MSG_ID_ATTITUDE
 MSG_LOCAL_POSITION_NED = D.MAVLINK_MSG_ID_LOCAL_POSITION_NED

@@ -252,6 +252,19 @@ class Receiver:
         self.answer_to = getattr(getattr(guard, "profile", None), "answer_to", frozenset())
         self._buf: bytearray | None = None  # UDP: the one receive buffer (and a memoryview of it)
         self._view: memoryview | None = None
+        # defer_posting: accepted messages wait in ``unposted`` for ``post_deferred`` before they go
+        # to pymavlink's post_message (its bookkeeping and the --tlog hook), so that a process can
+        # answer first and post while its peer works (the simulator: after the next sample's send)
+        self.defer_posting = False
+        self.unposted: list = []
+
+    def post_deferred(self) -> None:
+        """pymavlink's ``post_message`` for the messages accepted since the last call, in order."""
+        if self.unposted:
+            post = self.conn.post_message
+            for m in self.unposted:
+                post(m)
+            self.unposted.clear()
 
     def poll(self, timeout_s: float) -> Iterator[Any]:
         if not self.pending:
@@ -306,13 +319,19 @@ class Receiver:
             if msgs:
                 if self.listening and (self.peer_address is None or msgs[-1].get_type() in self.answer_to):
                     self._adopt(addr)
-                for m in msgs:
-                    conn.post_message(m)
+                self._post(msgs)
                 self.pending.extend(msgs)
                 # Hand them over now: in lockstep this datagram is the one the process waits for, and
                 # another read would only find the socket empty (a syscall and an exception).  What
                 # else has arrived is read at the next poll, whose select returns at once.
                 return
+
+    def _post(self, msgs: list) -> None:
+        if self.defer_posting:
+            self.unposted.extend(msgs)
+        else:
+            for m in msgs:
+                self.conn.post_message(m)
 
     def _adopt(self, addr: tuple) -> None:
         """udpin: answer this address, and only it: the sender of the first accepted message, then of
@@ -342,8 +361,7 @@ class Receiver:
             if isinstance(data, str):  # mavtcpin returns '' before a connection is accepted
                 data = data.encode("latin-1")
             msgs = guard.feed(bytes(data), self.clock(), datagram=False)
-            for m in msgs:
-                conn.post_message(m)
+            self._post(msgs)
             self.pending.extend(msgs)
             if _stream_socket(conn) is None:
                 return
