@@ -57,6 +57,10 @@ def main(argv=None) -> int:
     ap.add_argument("--unsigned", dest="signing", action="store_false",
                     help="--lockstep: the two processes without --signing-key (default: signed, as the target asks)")
     ap.add_argument("--repeats", type=int, default=3, help="--lockstep repeats (default: 3)")
+    ap.add_argument("--base", type=Path, metavar="DIR",
+                    help="--lockstep: in each repeat, also fly the two processes of the tree at DIR (a copy of a "
+                         "base commit, e.g. from git archive; its kernels compiled), right after this tree's, so "
+                         "that the two are compared under the same load")
     ap.add_argument("--relay-parser", choices=("pymavlink", "header"), default="pymavlink",
                     help="--realtime: time_usec via pymavlink parse_buffer or from the payload bytes (default: pymavlink)")
     ap.add_argument("--no-direct-run", dest="direct_run", action="store_false",

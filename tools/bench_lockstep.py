@@ -259,6 +259,11 @@ def lockstep_mode(a, workdir: Path, mode: str, codec: dict) -> dict:
         log(f"[{mode}] repeat {i + 1}/{a.repeats}: two-process lockstep")
         run["two_process"] = run_two_process(a.scenario, rate, a.lockstep_duration, a.observer, "lockstep", workdir,
                                              f"lockstep-{mode}-{i + 1}", signing=a.signing)
+        if a.base is not None:
+            log(f"[{mode}] repeat {i + 1}/{a.repeats}: two-process lockstep, base tree {a.base}")
+            run["two_process_base"] = run_two_process(a.scenario, rate, a.lockstep_duration, a.observer, "lockstep",
+                                                      workdir, f"lockstep-base-{mode}-{i + 1}", signing=a.signing,
+                                                      repo=a.base.resolve())
         log(f"[{mode}] repeat {i + 1}/{a.repeats}: floor (codec.encode_* + pymavlink + UDP)")
         run["floor"] = bench_floor(a.scenario, rate, steps, "link")
         log(f"[{mode}] repeat {i + 1}/{a.repeats}: floor (codec.encode_* + pymavlink + UDP, one datagram out)")
@@ -283,6 +288,7 @@ def lockstep_mode(a, workdir: Path, mode: str, codec: dict) -> dict:
     summ = {
         "inprocess": med(("inprocess", "steps_per_s")),
         "two_process": med(("two_process", "sim", "steps_per_s")),
+        "two_process_base": med(("two_process_base", "sim", "steps_per_s")),
         "floor": med(("floor", "steps_per_s")),
         "floor_1dg": med(("floor_1dg", "steps_per_s")),
         "floor_pymavlink": med(("floor_pymavlink", "steps_per_s")),
@@ -332,6 +338,15 @@ def report_lockstep(part: dict) -> list[str]:
     return out
 
 
+def _steps_cpu_text(tp: dict) -> str:
+    """steps/s and the CPU µs per step of each process of one two-process run: "1500, 260 / 265 us"."""
+    if tp.get("error"):
+        return f"ERROR {tp['error'][:40]}"
+    sps = (tp.get("sim") or {}).get("steps_per_s") or math.nan
+    fc = tp.get("flight_cores") or {}
+    return f"{sps:.0f}, {1e6 * fc.get('sim', math.nan) / sps:.0f} / {1e6 * fc.get('controller', math.nan) / sps:.0f} us"
+
+
 def report_lockstep_mode(res: dict, codec: bool = True) -> list[str]:
     rate = res["rate_hz"]
     s = res["summary"]
@@ -348,6 +363,7 @@ def report_lockstep_mode(res: dict, codec: bool = True) -> list[str]:
     rows = [
         ["in-process (experiment.run_inprocess)", *cell(s["inprocess"])],
         [f"two-process lockstep (controller + mavdob-sim, UDP{', signed' if res.get('signed') else ''})", *cell(s["two_process"])],
+        *([["the same, base tree (--base), right after each", *cell(s["two_process_base"])]] if s.get("two_process_base") else []),
         ["floor: codec.encode_* + pymavlink + UDP, 3 out / 1 back", *cell(s["floor"])],
         ["floor: the same, 3 frames in 1 datagram out / 1 back", *cell(s.get("floor_1dg"))],
         ["floor: pymavlink only + UDP (fields precomputed)", *cell(s["floor_pymavlink"])],
@@ -355,6 +371,12 @@ def report_lockstep_mode(res: dict, codec: bool = True) -> list[str]:
         ["bare UDP, 1 datagram out / 1 back (raw sockets)", *cell(s["udp_1x1"])],
     ]
     out.append(table(rows, ["loop", "steps/s", "range", "x real time", "us/step"]))
+    ratios = [((r["two_process"].get("sim") or {}).get("steps_per_s") or math.nan)
+              / ((r["two_process_base"].get("sim") or {}).get("steps_per_s") or math.nan)
+              for r in res["runs"] if "two_process_base" in r]
+    if ratios:
+        out.append(f"   this tree / base tree, steps/s per repeat (each pair flown back to back): "
+                   f"{', '.join(f'{x:.2f}' for x in ratios)}; median {statistics.median(ratios):.2f}")
     out.append(f"   wire: {'+'.join(str(b) for b in res['wire']['out_bytes'])} bytes out "
                f"(ATTITUDE, LOCAL_POSITION_NED, HIL_SENSOR; the simulator sends them in one datagram), "
                f"{res['wire']['back_bytes']} back (HIL_ACTUATOR_CONTROLS)")
@@ -369,7 +391,8 @@ def report_lockstep_mode(res: dict, codec: bool = True) -> list[str]:
         rows.append([
             f"#{i + 1}",
             f"{r['inprocess']['steps_per_s']:.0f}",
-            f"{sim.get('steps_per_s') or 0:.0f}" if not tp.get("error") else f"ERROR {tp['error'][:60]}",
+            (f"{sim.get('steps_per_s') or 0:.0f}" if not tp.get("error") else f"ERROR {tp['error'][:60]}")
+            + (f" (base {_steps_cpu_text(r['two_process_base'])})" if "two_process_base" in r else ""),
             f"{sim.get('flight_time_s', float('nan')):.2f}",
             f"{1e6 * fc.get('sim', math.nan) / sps:.0f} / {1e6 * fc.get('controller', math.nan) / sps:.0f}",
             f"{sim.get('timeouts', '-')}/{sim.get('resends', '-')}",

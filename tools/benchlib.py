@@ -299,11 +299,12 @@ def start_peer(side: str, *args: str) -> subprocess.Popen:
 
 
 def run_two_process(scenario_name: str, rate: float, duration: float, observer: str, clock: str, workdir: Path,
-                    tag: str, relay=None, profile: bool = False, signing: bool = False) -> dict:
+                    tag: str, relay=None, profile: bool = False, signing: bool = False, repo: Path = REPO) -> dict:
     """The controller (udpin) and the simulator (udpout) as shipped; with ``signing`` both sign and
     check every message (``--signing-key``, a fresh key in WORKDIR/TAG.key); with ``relay`` (a TimingRelay
     factory taking the controller's port) the simulator speaks to the relay instead; with ``profile``
-    both run under ``python -m cProfile -o WORKDIR/TAG-{ctl,sim}.prof``."""
+    both run under ``python -m cProfile -o WORKDIR/TAG-{ctl,sim}.prof``.  ``repo``: the tree both
+    processes run from (their working directory: ``python -m`` imports its packages)."""
     py = sys.executable
     prof = {"controller": workdir / f"{tag}-ctl.prof", "sim": workdir / f"{tag}-sim.prof"}
     wrap = (lambda who: [py, "-c", PROFILE_WRAPPER, str(prof[who])]) if profile else (lambda who: [py])  # noqa: E731
@@ -322,7 +323,7 @@ def run_two_process(scenario_name: str, rate: float, duration: float, observer: 
     out = {"controller_cmd": ctl_cmd}
     ctl_log = open(workdir / f"{tag}-ctl.log", "w")
     sim_log = open(workdir / f"{tag}-sim.log", "w")
-    ctl = subprocess.Popen(ctl_cmd, cwd=REPO, stdout=ctl_log, stderr=subprocess.STDOUT)
+    ctl = subprocess.Popen(ctl_cmd, cwd=repo, stdout=ctl_log, stderr=subprocess.STDOUT)
     pin(ctl, "b")
     relay_obj = None
     sim = None
@@ -337,7 +338,7 @@ def run_two_process(scenario_name: str, rate: float, duration: float, observer: 
         out["sim_cmd"] = sim_cmd
         c0 = _children_cpu_s()
         meter = CpuMeter(track=[ctl])
-        sim = subprocess.Popen(sim_cmd, cwd=REPO, stdout=sim_log, stderr=subprocess.STDOUT)
+        sim = subprocess.Popen(sim_cmd, cwd=repo, stdout=sim_log, stderr=subprocess.STDOUT)
         pin(sim, "a")
         sampler = ProcSampler({"sim": sim, "controller": ctl})
         limit = 120.0 + 30.0 * duration
