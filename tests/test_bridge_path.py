@@ -25,7 +25,7 @@ from mavdob.config import load_scenario
 from mavdob.link import codec
 from mavdob.link.connection import link_setup, open_link
 from mavdob.link.guard import SIMULATOR, AllowList
-from mavdob.link.signing import CONTROLLER_LINK_ID, SIMULATOR_LINK_ID
+from mavdob.link.signing import CONTROLLER_LINK_ID, SIMULATOR_LINK_ID, wall_ticks
 from sim_bridge.bridge import BridgeOptions, SimBridge
 from tests.test_guard import WAIT_S, pack, packer, parse_all, parser
 
@@ -57,7 +57,7 @@ def _fly(tmp_path, key: bytes):
     thread = threading.Thread(target=lambda: result.setdefault("code", bridge.run()), daemon=True)
     tx, rx = packer(1, 1, key, link_id=CONTROLLER_LINK_ID), parser(key)
     hover = scen.vehicle.hover_omega_rad_s()
-    sensors, answers, frames = {}, {}, []
+    sensors, answers, frames, datagrams = {}, {}, [], []
     thread.start()
     try:
         deadline = time.monotonic() + 60.0
@@ -65,6 +65,7 @@ def _fly(tmp_path, key: bytes):
             if not select.select([sock], [], [], WAIT_S)[0]:
                 continue
             data, addr = sock.recvfrom(65535)
+            datagrams.append((time.time(), [_signed_at(m) for m in parse_all(parser(key), data)]))
             for m in parse_all(rx, data):
                 frames.append(bytes(m.get_msgbuf()))
                 if m.get_type() != "HIL_SENSOR":
@@ -81,12 +82,17 @@ def _fly(tmp_path, key: bytes):
         conn.close()
         sock.close()
     assert result.get("code") == 0, logs[-5:]
-    return bridge, sensors, answers, frames, tlog
+    return bridge, sensors, answers, frames, tlog, datagrams
+
+
+def _signed_at(msg) -> int:
+    """A signed frame's timestamp (10 µs units since 2015): the 6 bytes after its link id."""
+    return int.from_bytes(bytes(msg.get_msgbuf())[-12:-6], "little")
 
 
 def test_samples_records_counters_and_tlog_survive_the_work_moved_after_the_send(tmp_path):
     key = os.urandom(32)
-    bridge, sensors, answers, frames, tlog = _fly(tmp_path, key)
+    bridge, sensors, answers, frames, tlog, _ = _fly(tmp_path, key)
     assert sorted(sensors) == list(range(STEPS))
 
     # The reference: the same simulator stepped in process, never drawing ahead, fed the
@@ -116,3 +122,18 @@ def test_samples_records_counters_and_tlog_survive_the_work_moved_after_the_send
     data = tlog.read_bytes()
     assert all(f in data for f in frames), "a message sent is missing from the tlog"
     assert all(a in data for a in answers.values()), "an answer received is missing from the tlog"
+
+
+def test_a_samples_frames_are_signed_with_one_clock_reading_and_never_behind_the_wall_clock(tmp_path):
+    """The frames of one datagram take the wall clock once (signing.WallClockSigning.begin_batch):
+    consecutive ticks.  Each datagram is signed after the test received the one before (lockstep),
+    so its first tick is no older than the wall clock then, and no later than its own arrival."""
+    _, _, _, _, _, datagrams = _fly(tmp_path, os.urandom(32))
+    assert len(datagrams) >= STEPS
+    previous_arrival = None
+    for arrival, stamps in datagrams:
+        assert len(stamps) >= 3 and stamps == list(range(stamps[0], stamps[0] + len(stamps)))
+        assert stamps[0] <= wall_ticks(arrival)
+        if previous_arrival is not None:
+            assert stamps[0] >= wall_ticks(previous_arrival)
+        previous_arrival = arrival

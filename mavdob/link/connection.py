@@ -85,9 +85,16 @@ def send_frames(conn: Any, msgs: list, one_per_datagram: bool = False) -> None:
             mav.send(msg)
         return
     frames = []
-    for msg in msgs:
-        frames.append(msg.pack(mav))
-        mav.seq = (mav.seq + 1) % 256
+    batch = getattr(mav.signing, "begin_batch", None)  # signing.WallClockSigning: one clock read per datagram
+    if batch is not None:
+        batch()
+    try:
+        for msg in msgs:
+            frames.append(msg.pack(mav))
+            mav.seq = (mav.seq + 1) % 256
+    finally:
+        if batch is not None:
+            mav.signing.end_batch()
     buf = b"".join(frames)
     conn.write(buf)
     mav.total_packets_sent += len(frames)

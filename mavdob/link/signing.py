@@ -67,7 +67,8 @@ class WallClockSigning:
 
     pymavlink signs with ``mav.signing.timestamp`` and then adds one (``sign_packet``), and compares
     a new stream with it (``check_signature``).  Reading ``timestamp`` here gives max(the stored
-    tick, the wall clock now), so each message is signed with max(next tick, wall clock).  Every
+    tick, the wall clock now), so each message is signed with max(next tick, wall clock); the frames
+    of one datagram read the clock once (``begin_batch``).  Every
     other attribute is the one pymavlink set up.  ``not_before``: the wall clock when signing was
     set up (the process's start), for the guard's start-up rule (module docstring)."""
 
@@ -75,10 +76,26 @@ class WallClockSigning:
         self.__dict__.update({k: v for k, v in vars(base).items() if k != "timestamp"})
         self._ticks = int(base.timestamp)
         self._clock = clock
+        self._batch = False
         self.not_before = wall_ticks(clock())
+
+    def begin_batch(self) -> None:
+        """The messages signed until ``end_batch`` (one datagram's frames, ``connection.send_frames``)
+        take the wall clock read once, now: the first is signed with max(next tick, wall clock) and
+        each next one with one tick more.  pymavlink reads the timestamp twice per message signed;
+        the frames of a datagram are signed within microseconds of each other."""
+        now = int((self._clock() - SIGNING_EPOCH_S) * TICKS_PER_S)
+        if now > self._ticks:
+            self._ticks = now
+        self._batch = True
+
+    def end_batch(self) -> None:
+        self._batch = False
 
     @property
     def timestamp(self) -> int:
+        if self._batch:
+            return self._ticks
         now = int((self._clock() - SIGNING_EPOCH_S) * TICKS_PER_S)  # wall_ticks, inline: read twice per message
         return self._ticks if self._ticks > now else now
 
