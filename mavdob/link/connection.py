@@ -96,15 +96,22 @@ def write_frames(conn: Any, msgs: list) -> None:
     write, pymavlink's sequence and totals; the send callback is left to ``sent``, to be run when
     the caller has nothing more urgent to do (the controller: once its answer is out)."""
     mav = conn.mav
-    if len(msgs) == 1:  # the controller's answer: no join
-        buf = msgs[0].pack(mav)
-        mav.seq = (mav.seq + 1) % 256
-    else:
-        frames = []
-        for msg in msgs:
-            frames.append(msg.pack(mav))
+    batch = getattr(mav.signing, "begin_batch", None)  # signing.WallClockSigning: one clock read per datagram
+    if batch is not None:
+        batch()
+    try:
+        if len(msgs) == 1:  # the controller's answer: no join
+            buf = msgs[0].pack(mav)
             mav.seq = (mav.seq + 1) % 256
-        buf = b"".join(frames)
+        else:
+            frames = []
+            for msg in msgs:
+                frames.append(msg.pack(mav))
+                mav.seq = (mav.seq + 1) % 256
+            buf = b"".join(frames)
+    finally:
+        if batch is not None:
+            mav.signing.end_batch()
     mav.file.write(buf)  # as MAVLink.send writes: the connection itself (mavutil), or a capture's stand-in
     mav.total_packets_sent += len(msgs)
     mav.total_bytes_sent += len(buf)
