@@ -33,6 +33,11 @@ amplified, and echoed one period later.
 Implementation, per line (y = (1 - S) e, the line's estimate one period late, r = e - y):
     y_{k+1} = y_{k+1-N} + kappa sum_m h_m r_{k+1-N+m}
 so the line keeps y and r in a ring buffer of one period and L samples (its only large state).
+The triangle's sum (2L - 1 terms: 1855 for the 1 rad/s line) is not added term by term each
+sample: the triangle is two boxcars of L convolved, so its sum at the next centre is the last one
+plus the difference of two boxcar sums, each of which gains one sample and loses one (four ring
+reads, ``_triangle``); the running sums are made again exactly once a period, which bounds their
+rounding drift, and whenever N changes.
 The velocity DOB answers d_hat_k = y_{k+1} (Q_d = z (1 - S): the residual is S dbar, as for
 ``internal-model``); the acceleration DOB, whose sample leads the period mean by half a period,
 answers (y_k + y_{k+1}) / 2.  Each axis starts with two *base* stages, N = 1 and Q = 1 - exp(-g dt)
@@ -76,8 +81,9 @@ phase history starts as the nominal fundamental's past, the notch on the nominal
 that it locks onto the fundamental, not a harmonic, and follows it as it drifts.
 
 Arrays (all float64, so that every observer hands core_step the same types: observers without
-lines have zero rows):  ``lines`` (J, LINE_SIZE), one row per stage (layout below), and ``ring``
-(2 J, capacity), rows 2j and 2j+1 stage j's y and r.
+lines have zero rows):  ``lines`` (J, LINE_SIZE), one row per stage (layout below: its constants,
+its running sums, and what a sample passes from one stage to the next, so that a step allocates
+nothing), and ``ring`` (3 J, capacity), rows 3j, 3j+1 and 3j+2 stage j's y, r and phase.
 """
 
 from __future__ import annotations
@@ -93,7 +99,12 @@ from mavdob._jit import jit
 AXIS, DELAY_N, DELAY_F, HALF_WIDTH, KAPPA, Y_NEXT, WRITE, CAPACITY = 0, 1, 2, 3, 4, 5, 6, 7
 TRACKED, W_HAT, W_MIN, W_MAX, DT, RHO, GAMMA, LAM, X1, X2, POWER = range(8, 19)
 W_RATE, GAMMA2, HOLD, TAU_G, PHASE, W_NOW = range(19, 25)
-BAND_SOS, BAND_SECTIONS = 25, 4  # the tracker's band-pass: per section (b0, b1, b2, a1, a2, z1, z2)
+# The triangle's running sums at the centre c = k+1-N (``_triangle``): the triangle, the boxcars
+# r_c..r_{c+L-1} and r_{c-L+1}..r_c, the N they were summed at, and the steps left before they are
+# summed again exactly.  Then the cascade: the previous line of the same axis (-1: the first), the
+# axis's raw estimate at this sample, and this line's input less its y_k (the next line's input).
+TRI, BOX_RIGHT, BOX_LEFT, SUM_N, RESUM_IN, PREV_LINE, RAW, STAGE_OUT = range(25, 33)
+BAND_SOS, BAND_SECTIONS = 33, 4  # the tracker's band-pass: per section (b0, b1, b2, a1, a2, z1, z2)
 LINE_SIZE = BAND_SOS + 7 * BAND_SECTIONS
 # The triangle of half-width L samples has |Q| = (sin(L w dt / 2) / (L sin(w dt / 2)))^2, one half
 # at L w dt / 2 = 1.3916 (sin x / x = 1/sqrt 2): L = 2.78 / (g dt) puts the half-gain at g.
@@ -177,13 +188,20 @@ def line_arrays(rows: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
 
     A tracked line's phase history starts as the nominal fundamental's past (phase k / N at sample
     k < 0), so that its first period is the nominal one; ring position p holds sample p - 1 modulo
-    the capacity (the first sample, k = 0, is written at position 1)."""
+    the capacity (the first sample, k = 0, is written at position 1).  The rings start at zero, so
+    the triangle's running sums start exact at zero, for the N of the row.  A line's input is the
+    previous line's of the same axis less that line's estimate (the cascade, in the order of rows)."""
     if not rows:
         return np.zeros((0, LINE_SIZE)), np.zeros((0, 1))
     lines = np.array(rows, dtype=float)
     width = int(lines[:, CAPACITY].max())
     ring = np.zeros((3 * len(rows), width))
+    last_of_axis: dict[float, int] = {}
     for j, row in enumerate(lines):
+        row[TRI], row[BOX_RIGHT], row[BOX_LEFT] = 0.0, 0.0, 0.0
+        row[SUM_N], row[RESUM_IN] = row[DELAY_N], row[DELAY_N]
+        row[PREV_LINE] = last_of_axis.get(row[AXIS], -1)
+        last_of_axis[row[AXIS]] = j
         if row[TRACKED] > 0.0:
             cap, period = int(row[CAPACITY]), row[DELAY_N] + row[DELAY_F]
             k = np.arange(cap) - 1.0
@@ -253,108 +271,112 @@ def _period(line, ring, j, newest, cap) -> None:
 
 
 @jit
-def _sums(ring, ja, jb, jc, newest, cap, n, half) -> tuple[float, float, float, float, float, float]:
-    """The triangle sums sum_m (L - |m|) r_{k+1-n+m}, |m| < L, and the same one sample older (a
-    delay of n + 1: the fractional period's older neighbour), of the r rings of lines ja, jb and jc,
-    which share n, L, the capacity and ``newest`` (the ring position of sample k).
-
-    The six sums run side by side in one pass, each in the order of m (so each rounds as on its
-    own, and as the sum of one line alone did): a sum's additions depend on each other, six
-    independent ones fill the processor's pipeline.  The ring's wrap-around is a compare, not a
-    modulo per term: the 1 rad/s line sums 2 x 1855 terms a sample."""
-    a = (newest - n + 2 - half) % cap  # position of r_{k+1-n+m} at m = 1 - L; the older sums read one before
+def _exact_sums(line, ring, rr, newest, cap, n, half) -> tuple[float, float]:
+    """The triangle sums T(c) = sum_m (L - |m|) r_c+m, |m| < L, at the centre c = k+1-n and at c - 1
+    (the fractional period's older neighbour), each added in the order of m, from the r ring (row
+    rr, ``newest`` the position of sample k); and the boxcars r_c .. r_c+L-1 and r_c-L+1 .. r_c.
+    Kept in the line as its running sums, summed at this n, the next exact sum one period on.  The
+    ring's wrap-around is a compare, not a modulo per term."""
+    a = (newest - n + 2 - half) % cap  # position of r_c+m at m = 1 - L; the older sum reads one before
     b = a - 1 if a > 0 else cap - 1
-    ra, rb, rc = 3 * ja + 1, 3 * jb + 1, 3 * jc + 1
-    s0, s1, s2, s3, s4, s5 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    t, t_older, right, left = 0.0, 0.0, 0.0, 0.0
     for m in range(1 - half, half):
+        x = ring[rr, a]
         w = half - abs(m)
-        s0 += w * ring[ra, a]
-        s1 += w * ring[ra, b]
-        s2 += w * ring[rb, a]
-        s3 += w * ring[rb, b]
-        s4 += w * ring[rc, a]
-        s5 += w * ring[rc, b]
+        t += w * x
+        t_older += w * ring[rr, b]
+        if m <= 0:
+            left += x
+        if m >= 0:
+            right += x
         b = a
         a = a + 1 if a + 1 < cap else 0
-    return s0, s1, s2, s3, s4, s5
+    line[TRI], line[BOX_RIGHT], line[BOX_LEFT], line[SUM_N], line[RESUM_IN] = t, right, left, n, n
+    return t, t_older
 
 
 @jit
-def _answer(line, ring, j, acc, acc_older) -> float:
-    """Line j's y_{k+1}: y_{k+1-n} + kappa sum_m h_m r_{k+1-n+m} (h_m = (L - |m|) / L^2) from its
-    triangle sums (``_sums``), interpolated with the delay n + 1 for a fractional period n + f."""
-    cap, n, half, kappa = int(line[CAPACITY]), int(line[DELAY_N]), int(line[HALF_WIDTH]), line[KAPPA]
-    base, scale = int(line[WRITE]) - n + 1, half * half
-    y_next = ring[3 * j, base % cap] + kappa * acc / scale
+def _triangle(line, ring, rr, newest, cap) -> tuple[float, float]:
+    """(T(c), T(c - 1)) at this sample's centre c = k+1-n (``_exact_sums``), in O(1).
+
+    The triangle is two boxcars of L convolved, so from one centre to the next
+        T(c) = T(c - 1) + (R(c) - B(c - 1)),  R(c) = r_c + ... + r_c+L-1,  B(c) = r_c-L+1 + ... + r_c,
+    and each boxcar gains one sample and loses one.  A running sum drifts by its roundings (each
+    boxcar's a random walk of eps L |r| a step, the triangle the sum of theirs), so the sums are
+    made again exactly once a period, and whenever n has changed (a tracked line's period, or a
+    centre that jumped).  m samples after an exact sum the error is at most 2 eps m^2 L max|r| +
+    eps m |T| (the worst case; on the 1 rad/s line, random input with an offset, it was 1.4e-8 on
+    sums near 2.6e6 within a period, and the answers within 8e-15 of the direct formula's:
+    tests/test_periodic_sums.py).  A half-width of one (the base stages) is r_c itself: exact."""
+    n, half = int(line[DELAY_N]), int(line[HALF_WIDTH])
+    p = newest - n  # position of c - 1, the last sample's centre
+    if p < 0:
+        p += cap
+    if half == 1:
+        c = p + 1 if p + 1 < cap else 0
+        return ring[rr, c], ring[rr, p]
+    if line[SUM_N] != n or line[RESUM_IN] <= 0.0:
+        return _exact_sums(line, ring, rr, newest, cap, n, half)
+    line[RESUM_IN] -= 1.0
+    c = p + 1 if p + 1 < cap else 0
+    enters = p + half if p + half < cap else p + half - cap  # c - 1 + L, into R
+    leaves = p - half + 1 if p - half + 1 >= 0 else p - half + 1 + cap  # c - L, out of B
+    t_older, left = line[TRI], line[BOX_LEFT]
+    right = line[BOX_RIGHT] - ring[rr, p] + ring[rr, enters]
+    t = t_older + (right - left)
+    line[TRI], line[BOX_RIGHT], line[BOX_LEFT] = t, right, left + ring[rr, c] - ring[rr, leaves]
+    return t, t_older
+
+
+@jit
+def _answer(line, ring, ry, newest, cap, t, t_older) -> float:
+    """The line's y_k+1: y_k+1-n + kappa sum_m h_m r_k+1-n+m (h_m = (L - |m|) / L^2) from its
+    triangle sums (``_triangle``; y ring row ry), interpolated with the delay n + 1 for a
+    fractional period n + f."""
+    n, half, kappa = int(line[DELAY_N]), int(line[HALF_WIDTH]), line[KAPPA]
+    base, scale = newest - n + 1, half * half
+    y_next = ring[ry, base % cap] + kappa * t / scale
     f = line[DELAY_F]
     if f > 0.0:  # a fractional period: linear interpolation with the sample one older
-        y_older = ring[3 * j, (base - 1) % cap] + kappa * acc_older / scale
+        y_older = ring[ry, (base - 1) % cap] + kappa * t_older / scale
         y_next = (1.0 - f) * y_next + f * y_older
     return y_next
-
-
-@jit
-def _same_sums(lines, j, k) -> bool:
-    """Lines j and k read their rings at the same positions (same delay, width, capacity, newest)."""
-    return (lines[j, DELAY_N] == lines[k, DELAY_N] and lines[j, HALF_WIDTH] == lines[k, HALF_WIDTH]
-            and lines[j, CAPACITY] == lines[k, CAPACITY] and lines[j, WRITE] == lines[k, WRITE])
 
 
 @jit
 def periodic_step(lines, ring, io, half_advance) -> None:
     """Every delay line of one DOB, one sample: io holds the raw estimate of each axis on entry and
     the disturbance estimate on exit (axes without lines pass through).  ``half_advance``: answer
-    (y_k + y_{k+1}) / 2 (the acceleration DOB) instead of y_{k+1} (the velocity DOB).
+    (y_k + y_k+1) / 2 (the acceleration DOB) instead of y_k+1 (the velocity DOB).
 
-    In three passes, the arithmetic of one line after another: a line's answer reads only its own
-    rings, and a line's input (stage) only the answers of the previous sample.  1: each line's
-    input into its rings, its period updated; 2: the answers, up to three lines of the same delay
-    summed in one pass (``_sums``: the three axes' lines of one fundamental); 3: the estimates,
-    each axis's lines added in their order."""
-    if lines.shape[0] == 0:
-        return
-    n_axes, n_lines = io.size, lines.shape[0]
-    work = np.empty(3 * n_axes + 2 * n_lines)  # one allocation a sample for the small vectors
-    raw, stage, has_line = work[0:n_axes], work[n_axes:2 * n_axes], work[2 * n_axes:3 * n_axes]
-    y_last, done = work[3 * n_axes:3 * n_axes + n_lines], work[3 * n_axes + n_lines:]
-    for i in range(n_axes):  # each axis's raw estimate, and input to its next line
-        raw[i], stage[i], has_line[i] = io[i], io[i], 0.0
-    for j in range(n_lines):
+    One line after another, in the cascade's order: a line's input is the previous line's of its
+    axis less that line's y_k (``PREV_LINE``, ``STAGE_OUT``; the axis's first line reads io), its
+    answer reads only its own rings, and the axis's estimate is the sum of its lines' answers, in
+    their order.  No allocation: the little state a sample passes on lives in ``lines``."""
+    for j in range(lines.shape[0]):
         line = lines[j]
-        i = int(line[AXIS])
+        i, prev = int(line[AXIS]), int(line[PREV_LINE])
+        if prev < 0:  # the axis's first line: its raw estimate; io[i] becomes the sum of the answers
+            raw = io[i]
+            stage = raw
+            io[i] = 0.0
+        else:
+            raw, stage = lines[prev, RAW], lines[prev, STAGE_OUT]
+        line[RAW] = raw
         if line[TRACKED] > 0.0:
-            _track(line, raw[i])
+            _track(line, raw)
         y = line[Y_NEXT]  # y_k, answered at the last step
-        y_last[j], done[j] = y, 0.0
         cap = int(line[CAPACITY])
-        w = (int(line[WRITE]) + 1) % cap
+        w = int(line[WRITE]) + 1
+        if w == cap:
+            w = 0
         line[WRITE] = w
-        ring[3 * j, w], ring[3 * j + 1, w] = y, stage[i] - y
+        ring[3 * j, w], ring[3 * j + 1, w] = y, stage - y
+        line[STAGE_OUT] = stage - y
         if line[TRACKED] > 0.0:
             ring[3 * j + 2, w] = line[PHASE]
             _period(line, ring, j, w, cap)
-        stage[i] -= y
-    for j in range(n_lines):
-        if done[j] > 0.0:
-            continue
-        jb, jc = j, j
-        for k in range(j + 1, n_lines):
-            if done[k] == 0.0 and _same_sums(lines, j, k):
-                if jb == j:
-                    jb = k
-                elif jc == j:
-                    jc = k
-                    break
-        line = lines[j]
-        s0, s1, s2, s3, s4, s5 = _sums(ring, j, jb, jc, int(line[WRITE]), int(line[CAPACITY]), int(line[DELAY_N]),
-                                       int(line[HALF_WIDTH]))
-        line[Y_NEXT] = _answer(line, ring, j, s0, s1)
-        lines[jb, Y_NEXT] = _answer(lines[jb], ring, jb, s2, s3)
-        lines[jc, Y_NEXT] = _answer(lines[jc], ring, jc, s4, s5)
-        done[j], done[jb], done[jc] = 1.0, 1.0, 1.0
-    for j in range(n_lines):
-        i = int(lines[j, AXIS])
-        if has_line[i] == 0.0:
-            has_line[i] = 1.0
-            io[i] = 0.0
-        io[i] += 0.5 * (y_last[j] + lines[j, Y_NEXT]) if half_advance else lines[j, Y_NEXT]
+        t, t_older = _triangle(line, ring, 3 * j + 1, w, cap)
+        y_next = _answer(line, ring, 3 * j, w, cap, t, t_older)
+        line[Y_NEXT] = y_next
+        io[i] += 0.5 * (y + y_next) if half_advance else y_next
