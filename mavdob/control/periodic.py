@@ -220,64 +220,75 @@ def triangle_response(half_width: int, w_rad_s, dt_s: float) -> np.ndarray:
 
 
 @jit
-def _track(line, e) -> None:
+def _wrap(position: int, cap: int) -> int:
+    """A ring position from one that may be up to one capacity before or past the ring (a compare,
+    where a modulo is an integer division)."""
+    if position < 0:
+        return position + cap
+    return position - cap if position >= cap else position
+
+
+@jit
+def _track(lines, j, e) -> None:
     """One step of a tracked line's adaptive notch filter on the raw estimate e (module docstring)."""
     for k in range(BAND_SECTIONS):  # the band-pass, direct form II transposed (scipy.signal.sosfilt's)
         c = BAND_SOS + 7 * k
-        y = line[c] * e + line[c + 5]
-        line[c + 5] = line[c + 1] * e - line[c + 3] * y + line[c + 6]
-        line[c + 6] = line[c + 2] * e - line[c + 4] * y
+        y = lines[j, c] * e + lines[j, c + 5]
+        lines[j, c + 5] = lines[j, c + 1] * e - lines[j, c + 3] * y + lines[j, c + 6]
+        lines[j, c + 6] = lines[j, c + 2] * e - lines[j, c + 4] * y
         e = y
-    w, dt, rho = line[W_HAT], line[DT], line[RHO]
+    w, dt, rho = lines[j, W_HAT], lines[j, DT], lines[j, RHO]
     a = 2.0 * math.cos(w * dt)
-    x1, x2 = line[X1], line[X2]
+    x1, x2 = lines[j, X1], lines[j, X2]
     x = e + rho * a * x1 - rho * rho * x2
     n = x - a * x1 + x2
-    p = line[LAM] * line[POWER] + (1.0 - line[LAM]) * x1 * x1
-    if line[HOLD] > 0.0:
-        line[HOLD] -= 1.0
+    p = lines[j, LAM] * lines[j, POWER] + (1.0 - lines[j, LAM]) * x1 * x1
+    if lines[j, HOLD] > 0.0:
+        lines[j, HOLD] -= 1.0
     elif p > 0.0:
         # Near lock n = c x_{k-1}, c = 2 sin(w dt) dt (w_hat - w_true): n x_{k-1} / P averages c, and
         # err estimates w_true - w_hat (rad/s)
         err = -n * x1 / (p * 2.0 * math.sin(w * dt) * dt)
-        line[W_RATE] += line[GAMMA2] * dt * err
-        w += line[GAMMA] * dt * err
-    w += line[W_RATE] * dt
-    if not line[W_MIN] <= w <= line[W_MAX]:  # at a bound: held there, and the rate with it
-        w, line[W_RATE] = min(max(w, line[W_MIN]), line[W_MAX]), 0.0
-    line[W_HAT] = w
-    line[POWER], line[X2], line[X1] = p, x1, x
+        lines[j, W_RATE] += lines[j, GAMMA2] * dt * err
+        w += lines[j, GAMMA] * dt * err
+    w += lines[j, W_RATE] * dt
+    if not lines[j, W_MIN] <= w <= lines[j, W_MAX]:  # at a bound: held there, and the rate with it
+        w, lines[j, W_RATE] = min(max(w, lines[j, W_MIN]), lines[j, W_MAX]), 0.0
+    lines[j, W_HAT] = w
+    lines[j, POWER], lines[j, X2], lines[j, X1] = p, x1, x
     # The notch follows the band-passed signal, w(k - tau_g): brought forward along its rate.
-    w_now = min(max(w + line[W_RATE] * line[TAU_G] * dt, line[W_MIN]), line[W_MAX])
-    line[PHASE] += w_now * dt / (2.0 * math.pi)  # the fundamental's phase at k, in cycles
-    line[W_NOW] = w_now
+    w_now = min(max(w + lines[j, W_RATE] * lines[j, TAU_G] * dt, lines[j, W_MIN]), lines[j, W_MAX])
+    lines[j, PHASE] += w_now * dt / (2.0 * math.pi)  # the fundamental's phase at k, in cycles
+    lines[j, W_NOW] = w_now
 
 
 @jit
-def _period(line, ring, j, newest, cap) -> None:
+def _period(lines, ring, j, newest, cap) -> None:
     """A tracked line's period N + f (samples): the phase one cycle before k+1, found in the phase
     history (ring row 3j+2), linearly between samples; walked from the last N (it moves slowly)."""
-    phase_next = line[PHASE] + line[W_NOW] * line[DT] / (2.0 * math.pi)  # k+1, predicted
-    n = int(line[DELAY_N])
-    lo, hi = 2, cap - int(line[HALF_WIDTH]) - 2
+    phase_next = lines[j, PHASE] + lines[j, W_NOW] * lines[j, DT] / (2.0 * math.pi)  # k+1, predicted
+    n = int(lines[j, DELAY_N])
+    lo, hi = 2, cap - int(lines[j, HALF_WIDTH]) - 2
     # phase(k+1-m) is at ring position newest - m + 1; want phase_next - phase(k+1-n) <= 1 < ... (n+1)
-    while n > lo and phase_next - ring[3 * j + 2, (newest - n + 1) % cap] > 1.0:
+    while n > lo and phase_next - ring[3 * j + 2, _wrap(newest - n + 1, cap)] > 1.0:
         n -= 1
-    while n < hi and phase_next - ring[3 * j + 2, (newest - n) % cap] <= 1.0:
+    while n < hi and phase_next - ring[3 * j + 2, _wrap(newest - n, cap)] <= 1.0:
         n += 1
-    a, b = ring[3 * j + 2, (newest - n + 1) % cap], ring[3 * j + 2, (newest - n) % cap]
+    a, b = ring[3 * j + 2, _wrap(newest - n + 1, cap)], ring[3 * j + 2, _wrap(newest - n, cap)]
     f = (1.0 - (phase_next - a)) / (a - b) if a > b else 0.0
-    line[DELAY_N], line[DELAY_F] = n, min(max(f, 0.0), 1.0)
+    lines[j, DELAY_N], lines[j, DELAY_F] = n, min(max(f, 0.0), 1.0)
 
 
 @jit
-def _exact_sums(line, ring, rr, newest, cap, n, half) -> tuple[float, float]:
-    """The triangle sums T(c) = sum_m (L - |m|) r_c+m, |m| < L, at the centre c = k+1-n and at c - 1
-    (the fractional period's older neighbour), each added in the order of m, from the r ring (row
-    rr, ``newest`` the position of sample k); and the boxcars r_c .. r_c+L-1 and r_c-L+1 .. r_c.
-    Kept in the line as its running sums, summed at this n, the next exact sum one period on.  The
-    ring's wrap-around is a compare, not a modulo per term."""
-    a = (newest - n + 2 - half) % cap  # position of r_c+m at m = 1 - L; the older sum reads one before
+def _exact_sums(lines, ring, j, newest, cap, n, half) -> tuple[float, float]:
+    """Line j's triangle sums T(c) = sum_m (L - |m|) r_c+m, |m| < L, at the centre c = k+1-n and at
+    c - 1 (the fractional period's older neighbour), each added in the order of m, from its r ring
+    (row 3j+1, ``newest`` the position of sample k); and the boxcars R(c) = r_c + ... + r_c+L-1 and
+    B(c) = r_c-L+1 + ... + r_c.  Kept in the line as its running sums (TRI, BOX_RIGHT, BOX_LEFT),
+    summed at this n, the next exact sum one period on.  The ring's wrap-around is a compare, not
+    a modulo per term."""
+    rr = 3 * j + 1
+    a = _wrap(newest - n + 2 - half, cap)  # position of r_c+m at m = 1 - L; the older sum reads one before
     b = a - 1 if a > 0 else cap - 1
     t, t_older, right, left = 0.0, 0.0, 0.0, 0.0
     for m in range(1 - half, half):
@@ -291,56 +302,8 @@ def _exact_sums(line, ring, rr, newest, cap, n, half) -> tuple[float, float]:
             right += x
         b = a
         a = a + 1 if a + 1 < cap else 0
-    line[TRI], line[BOX_RIGHT], line[BOX_LEFT], line[SUM_N], line[RESUM_IN] = t, right, left, n, n
+    lines[j, TRI], lines[j, BOX_RIGHT], lines[j, BOX_LEFT], lines[j, SUM_N], lines[j, RESUM_IN] = t, right, left, n, n
     return t, t_older
-
-
-@jit
-def _triangle(line, ring, rr, newest, cap) -> tuple[float, float]:
-    """(T(c), T(c - 1)) at this sample's centre c = k+1-n (``_exact_sums``), in O(1).
-
-    The triangle is two boxcars of L convolved, so from one centre to the next
-        T(c) = T(c - 1) + (R(c) - B(c - 1)),  R(c) = r_c + ... + r_c+L-1,  B(c) = r_c-L+1 + ... + r_c,
-    and each boxcar gains one sample and loses one.  A running sum drifts by its roundings (each
-    boxcar's a random walk of eps L |r| a step, the triangle the sum of theirs), so the sums are
-    made again exactly once a period, and whenever n has changed (a tracked line's period, or a
-    centre that jumped).  m samples after an exact sum the error is at most 2 eps m^2 L max|r| +
-    eps m |T| (the worst case; on the 1 rad/s line, random input with an offset, it was 1.4e-8 on
-    sums near 2.6e6 within a period, and the answers within 8e-15 of the direct formula's:
-    tests/test_periodic_sums.py).  A half-width of one (the base stages) is r_c itself: exact."""
-    n, half = int(line[DELAY_N]), int(line[HALF_WIDTH])
-    p = newest - n  # position of c - 1, the last sample's centre
-    if p < 0:
-        p += cap
-    if half == 1:
-        c = p + 1 if p + 1 < cap else 0
-        return ring[rr, c], ring[rr, p]
-    if line[SUM_N] != n or line[RESUM_IN] <= 0.0:
-        return _exact_sums(line, ring, rr, newest, cap, n, half)
-    line[RESUM_IN] -= 1.0
-    c = p + 1 if p + 1 < cap else 0
-    enters = p + half if p + half < cap else p + half - cap  # c - 1 + L, into R
-    leaves = p - half + 1 if p - half + 1 >= 0 else p - half + 1 + cap  # c - L, out of B
-    t_older, left = line[TRI], line[BOX_LEFT]
-    right = line[BOX_RIGHT] - ring[rr, p] + ring[rr, enters]
-    t = t_older + (right - left)
-    line[TRI], line[BOX_RIGHT], line[BOX_LEFT] = t, right, left + ring[rr, c] - ring[rr, leaves]
-    return t, t_older
-
-
-@jit
-def _answer(line, ring, ry, newest, cap, t, t_older) -> float:
-    """The line's y_k+1: y_k+1-n + kappa sum_m h_m r_k+1-n+m (h_m = (L - |m|) / L^2) from its
-    triangle sums (``_triangle``; y ring row ry), interpolated with the delay n + 1 for a
-    fractional period n + f."""
-    n, half, kappa = int(line[DELAY_N]), int(line[HALF_WIDTH]), line[KAPPA]
-    base, scale = newest - n + 1, half * half
-    y_next = ring[ry, base % cap] + kappa * t / scale
-    f = line[DELAY_F]
-    if f > 0.0:  # a fractional period: linear interpolation with the sample one older
-        y_older = ring[ry, (base - 1) % cap] + kappa * t_older / scale
-        y_next = (1.0 - f) * y_next + f * y_older
-    return y_next
 
 
 @jit
@@ -352,31 +315,72 @@ def periodic_step(lines, ring, io, half_advance) -> None:
     One line after another, in the cascade's order: a line's input is the previous line's of its
     axis less that line's y_k (``PREV_LINE``, ``STAGE_OUT``; the axis's first line reads io), its
     answer reads only its own rings, and the axis's estimate is the sum of its lines' answers, in
-    their order.  No allocation: the little state a sample passes on lives in ``lines``."""
+    their order.  No allocation: what a sample passes from one line to the next lives in ``lines``.
+
+    A line's answer, y_k+1 = y_k+1-n + kappa T(c) / L^2 at the centre c = k+1-n (and the same at
+    c - 1 for a fractional period), takes its triangle sum in O(1): the triangle is two boxcars of
+    L convolved, so from one centre to the next
+        T(c) = T(c - 1) + (R(c) - B(c - 1))     (R, B: the boxcars of ``_exact_sums``)
+    and each boxcar gains one sample and loses one.  A running sum drifts by its roundings, so the
+    sums are made again exactly once a period, and whenever n has changed (a tracked line's period,
+    or a centre moved from outside).  m samples after an exact sum the error of T is at most
+    2 eps m^2 L max|r| + eps m |T| (the worst case; on the 1 rad/s line, random input with an
+    offset: 1.4e-8 on sums near 2.6e6 within a period, the answers within 8e-15 of the direct
+    formula's, tests/test_periodic_sums.py).  A half-width of one is r_c itself: exact; the base
+    stages (N = L = 1, y_k+1 = y_k + kappa r_k) keep no ring.
+
+    That arithmetic is written here, not in helpers that take the arrays: numba inlines such a
+    kernel with a reference taken and dropped on each array, and those helpers cost 40-55 ns a
+    line, where the arithmetic takes 2-5 ns (one line stepped 40,000 times in a compiled loop)."""
     for j in range(lines.shape[0]):
-        line = lines[j]
-        i, prev = int(line[AXIS]), int(line[PREV_LINE])
+        i, prev = int(lines[j, AXIS]), int(lines[j, PREV_LINE])
         if prev < 0:  # the axis's first line: its raw estimate; io[i] becomes the sum of the answers
             raw = io[i]
             stage = raw
             io[i] = 0.0
         else:
             raw, stage = lines[prev, RAW], lines[prev, STAGE_OUT]
-        line[RAW] = raw
-        if line[TRACKED] > 0.0:
-            _track(line, raw)
-        y = line[Y_NEXT]  # y_k, answered at the last step
-        cap = int(line[CAPACITY])
-        w = int(line[WRITE]) + 1
+        lines[j, RAW] = raw
+        y = lines[j, Y_NEXT]  # y_k, answered at the last step
+        r = stage - y
+        lines[j, STAGE_OUT] = r
+        n, half = int(lines[j, DELAY_N]), int(lines[j, HALF_WIDTH])
+        if n == 1 and half == 1:  # a base stage: y_k+1 = y_k + kappa r_k (/ L^2 = 1, exactly)
+            y_next = y + lines[j, KAPPA] * r
+            lines[j, Y_NEXT] = y_next
+            io[i] += 0.5 * (y + y_next) if half_advance else y_next
+            continue
+        tracked = lines[j, TRACKED] > 0.0
+        if tracked:
+            _track(lines, j, raw)
+        cap = int(lines[j, CAPACITY])
+        w = int(lines[j, WRITE]) + 1
         if w == cap:
             w = 0
-        line[WRITE] = w
-        ring[3 * j, w], ring[3 * j + 1, w] = y, stage - y
-        line[STAGE_OUT] = stage - y
-        if line[TRACKED] > 0.0:
-            ring[3 * j + 2, w] = line[PHASE]
-            _period(line, ring, j, w, cap)
-        t, t_older = _triangle(line, ring, 3 * j + 1, w, cap)
-        y_next = _answer(line, ring, 3 * j, w, cap, t, t_older)
-        line[Y_NEXT] = y_next
+        lines[j, WRITE] = w
+        ring[3 * j, w], ring[3 * j + 1, w] = y, r
+        if tracked:
+            ring[3 * j + 2, w] = lines[j, PHASE]
+            _period(lines, ring, j, w, cap)
+            n = int(lines[j, DELAY_N])
+        rr = 3 * j + 1
+        p = _wrap(w - n, cap)  # the position of c - 1 (the last sample's centre, for n unchanged)
+        c = p + 1 if p + 1 < cap else 0
+        if half == 1:
+            t, t_older = ring[rr, c], ring[rr, p]
+        elif lines[j, SUM_N] != n or lines[j, RESUM_IN] <= 0.0:
+            t, t_older = _exact_sums(lines, ring, j, w, cap, n, half)
+        else:
+            lines[j, RESUM_IN] -= 1.0
+            t_older, left = lines[j, TRI], lines[j, BOX_LEFT]
+            right = lines[j, BOX_RIGHT] - ring[rr, p] + ring[rr, _wrap(p + half, cap)]  # R(c)
+            t = t_older + (right - left)
+            lines[j, TRI], lines[j, BOX_RIGHT] = t, right
+            lines[j, BOX_LEFT] = left + ring[rr, c] - ring[rr, _wrap(p - half + 1, cap)]  # B(c)
+        kappa, scale = lines[j, KAPPA], half * half
+        y_next = ring[3 * j, c] + kappa * t / scale  # y_k+1-n + kappa T(c) / L^2
+        f = lines[j, DELAY_F]
+        if f > 0.0:  # a fractional period: linear interpolation with the delay n + 1
+            y_next = (1.0 - f) * y_next + f * (ring[3 * j, p] + kappa * t_older / scale)
+        lines[j, Y_NEXT] = y_next
         io[i] += 0.5 * (y + y_next) if half_advance else y_next
