@@ -150,4 +150,4 @@ def test_the_base_stages_and_the_cascade_are_unchanged():
         periodic_step(lines, ring, io, False)
         y1, y2 = y1 + kappa * (e - y1), y2 + kappa * ((e - y1) - y2)
         assert io[0] == y1 + y2
-    assert lines[0, BOX_LEFT] == lines[0, BOX_RIGHT] == 0.0  # no running sums for L = 1
+    assert lines[0, BOX_LEFT] == lines[0, BOX_RIGHT] == 0.0 and not ring.any()  # no sums, no ring for N = L = 1
