@@ -1,9 +1,9 @@
-"""The delay line's triangle sums in O(1) a sample (control/periodic.py ``_triangle``), against the
+"""The delay line's triangle sums in O(1) a sample (control/periodic.py ``periodic_step``), against the
 direct formula (issue 11).
 
 The reference here evaluates a line as the module docstring writes it, every sum in full:
-    r_k = u_k - y_k,   y_k+1 = (1 - f) (y_k+1-N + kappa T(k+1-N) / L^2) + f (y_k-N + kappa T(k-N) / L^2),
-    T(c) = sum_{|m| < L} (L - |m|) r_c+m,
+    r_k = u_k - y_k,   y_{k+1} = (1 - f) (y_{k+1-N} + kappa T(k+1-N) / L^2) + f (y_{k-N} + kappa T(k-N) / L^2),
+    T(c) = sum_{|m| < L} (L - |m|) r_{c+m},
 with every sample before the first zero.  It is the formula the package summed term by term before
 the running sums; it lives only here.
 """
@@ -21,37 +21,40 @@ DT = 1e-3
 EPS = np.finfo(float).eps
 
 
-def reference(u: np.ndarray, n_k: np.ndarray, f_k: np.ndarray, half: int, kappa: float) -> np.ndarray:
-    """y_k+1 for each sample k of the input u, each sum evaluated in full (the slow reference)."""
+def reference(u: np.ndarray, n_k: np.ndarray, f_k: np.ndarray, half_k, kappa: float) -> np.ndarray:
+    """y_{k+1} for each sample k of the input u, each sum evaluated in full (the slow reference), with
+    the period N + f and the half-width L (one, or one per sample) that sample k used."""
     y, r = np.zeros(u.size + 1), np.zeros(u.size)
-    weights = (half - np.abs(np.arange(1 - half, half))).astype(float)
+    half_k = np.broadcast_to(np.asarray(half_k, dtype=int), u.shape)
 
-    def tri(c: int) -> float:
-        idx = c + np.arange(1 - half, half)
-        return float(np.dot(weights, np.where(idx >= 0, r[np.maximum(idx, 0)], 0.0)))
+    def tri(c: int, half: int) -> float:
+        m = np.arange(1 - half, half)
+        idx = c + m
+        return float(np.dot(half - np.abs(m), np.where(idx >= 0, r[np.maximum(idx, 0)], 0.0)))
 
     for k in range(u.size):
         r[k] = u[k] - y[k]
-        n, f = int(n_k[k]), f_k[k]
-        y_next = (y[k + 1 - n] if k + 1 - n >= 0 else 0.0) + kappa * tri(k + 1 - n) / half**2
+        n, f, half = int(n_k[k]), f_k[k], int(half_k[k])
+        y_next = (y[k + 1 - n] if k + 1 - n >= 0 else 0.0) + kappa * tri(k + 1 - n, half) / half**2
         if f > 0.0:
-            y_next = (1.0 - f) * y_next + f * ((y[k - n] if k - n >= 0 else 0.0) + kappa * tri(k - n) / half**2)
+            y_next = (1.0 - f) * y_next + f * ((y[k - n] if k - n >= 0 else 0.0) + kappa * tri(k - n, half) / half**2)
         y[k + 1] = y_next
     return y[1:]
 
 
-def fly_line(lines, ring, u, set_n=None):
-    """One line alone, sample by sample: its answers, and the N and f each sample used.  ``set_n``:
-    {k: N}, a period forced on the line before sample k (as a tracked line's estimate moves it)."""
-    out, n_k, f_k = np.empty(u.size), np.empty(u.size), np.empty(u.size)
+def fly_line(lines, ring, u, changes=None):
+    """One line alone, sample by sample: its answers, and the N, f and L each sample used.
+    ``changes``: {k: {column: value}}, forced on the line before sample k (as a tracked line's
+    estimate moves its N)."""
+    out, n_k, f_k, half_k = (np.empty(u.size) for _ in range(4))
     io = np.zeros(1)
     for k in range(u.size):
-        if set_n and k in set_n:
-            lines[0, DELAY_N] = set_n[k]
+        for column, value in (changes or {}).get(k, {}).items():
+            lines[0, column] = value
         io[0] = u[k]
         periodic_step(lines, ring, io, False)
-        out[k], n_k[k], f_k[k] = io[0], lines[0, DELAY_N], lines[0, DELAY_F]
-    return out, n_k, f_k
+        out[k], n_k[k], f_k[k], half_k[k] = io[0], lines[0, DELAY_N], lines[0, DELAY_F], lines[0, HALF_WIDTH]
+    return out, n_k, f_k, half_k
 
 
 def relative_error(y: np.ndarray, y_ref: np.ndarray) -> float:
@@ -61,18 +64,19 @@ def relative_error(y: np.ndarray, y_ref: np.ndarray) -> float:
 def test_the_1_rad_s_line_equals_the_direct_sums_over_many_periods_and_a_period_change():
     """The `paper` attitude line of the 1 rad/s term (N = 6283, f = 0.185, L = 928: 1855 terms a sum),
     on random input with an offset (large sums: the drift of a running sum shows most), five
-    periods, then its period forced to 6000 (the centre jumps: the sums must be made again) and
-    three more: max relative error of the answers under 1e-9 against the direct formula."""
+    periods, then its period forced to 6000 (the centre jumps: the sums must be made again), a
+    period later its half-width to 600, and two more: max relative error of the answers under 1e-9
+    against the direct formula."""
     lines, ring = line_arrays([line_row(0, 1 / (2 * math.pi), 3.0, DT)])
     half = int(lines[0, HALF_WIDTH])
     assert (lines[0, DELAY_N], half) == (6283, 928) and lines[0, DELAY_F] > 0.18
     rng = np.random.default_rng(11)
     u = 3.0 + rng.standard_normal(8 * 6283)
-    y, n_k, f_k = fly_line(lines, ring, u, set_n={5 * 6283: 6000})
-    assert n_k[-1] == 6000
-    y_ref = reference(u, n_k, f_k, half, lines[0, KAPPA])
+    y, n_k, f_k, half_k = fly_line(lines, ring, u, {5 * 6283: {DELAY_N: 6000}, 6 * 6283: {HALF_WIDTH: 600}})
+    assert n_k[-1] == 6000 and half_k[-1] == 600
+    y_ref = reference(u, n_k, f_k, half_k, lines[0, KAPPA])
     assert relative_error(y, y_ref) < 1e-9
-    # and after the change alone (a stale centre would be off by the whole offset's triangle)
+    # and after the changes alone (stale sums would be off by much of the offset's triangle)
     late = slice(5 * 6283, None)
     assert relative_error(y[late], y_ref[late]) < 1e-9
 
@@ -87,7 +91,7 @@ def test_a_tracked_line_whose_period_moves_equals_the_direct_sums():
     k = np.arange(20000)
     f_hz = 5.0 * (1.0 + 0.15 * np.sin(2 * np.pi * k * DT / 40.0))
     u = np.sin(np.cumsum(2 * np.pi * f_hz * DT)) + 0.3 * rng.standard_normal(k.size)
-    y, n_k, f_k = fly_line(lines, ring, u)
+    y, n_k, f_k, _ = fly_line(lines, ring, u)
     assert np.count_nonzero(np.diff(n_k)) > 20 and np.ptp(n_k) >= 20
     assert relative_error(y, reference(u, n_k, f_k, int(lines[0, HALF_WIDTH]), lines[0, KAPPA])) < 1e-9
 
@@ -95,7 +99,7 @@ def test_a_tracked_line_whose_period_moves_equals_the_direct_sums():
 def test_the_running_sums_stay_within_their_rounding_bound_and_are_exact_after_each_re_sum():
     """The triangle's running sum against the direct sum of the ring, sample by sample, for the
     1 rad/s line: once a period (RESUM_IN back at N) it is the direct sum bit for bit, and in between
-    its error stays under the worst-case bound of ``_triangle`` (2 eps m^2 L max|r| after m
+    its error stays under the worst-case bound of ``periodic_step`` (2 eps m^2 L max|r| after m
     samples, plus eps |T| a sample); with the re-sum removed (the count held high) the error keeps
     growing, past three times its largest within a period by the tenth period."""
     def direct(ring, row, cap, w, n, half) -> float:
@@ -135,7 +139,7 @@ def test_the_running_sums_stay_within_their_rounding_bound_and_are_exact_after_e
 
 
 def test_the_base_stages_and_the_cascade_are_unchanged():
-    """The base stage (L = 1) is y_k+1 = y_k + kappa r_k exactly, and a line fed by another of its axis
+    """The base stage (L = 1) is y_{k+1} = y_k + kappa r_k exactly, and a line fed by another of its axis
     reads that line's input less its estimate (the cascade): two stages by hand."""
     from mavdob.control.periodic import base_row
 

@@ -36,8 +36,8 @@ so the line keeps y and r in a ring buffer of one period and L samples (its only
 The triangle's sum (2L - 1 terms: 1855 for the 1 rad/s line) is not added term by term each
 sample: the triangle is two boxcars of L convolved, so its sum at the next centre is the last one
 plus the difference of two boxcar sums, each of which gains one sample and loses one (four ring
-reads, ``_triangle``); the running sums are made again exactly once a period, which bounds their
-rounding drift, and whenever N changes.
+reads, ``periodic_step``); the running sums are made again exactly once a period, which bounds their
+rounding drift, and whenever N or L changes.
 The velocity DOB answers d_hat_k = y_{k+1} (Q_d = z (1 - S): the residual is S dbar, as for
 ``internal-model``); the acceleration DOB, whose sample leads the period mean by half a period,
 answers (y_k + y_{k+1}) / 2.  Each axis starts with two *base* stages, N = 1 and Q = 1 - exp(-g dt)
@@ -99,12 +99,12 @@ from mavdob._jit import jit
 AXIS, DELAY_N, DELAY_F, HALF_WIDTH, KAPPA, Y_NEXT, WRITE, CAPACITY = 0, 1, 2, 3, 4, 5, 6, 7
 TRACKED, W_HAT, W_MIN, W_MAX, DT, RHO, GAMMA, LAM, X1, X2, POWER = range(8, 19)
 W_RATE, GAMMA2, HOLD, TAU_G, PHASE, W_NOW = range(19, 25)
-# The triangle's running sums at the centre c = k+1-N (``_triangle``): the triangle, the boxcars
-# r_c..r_{c+L-1} and r_{c-L+1}..r_c, the N they were summed at, and the steps left before they are
-# summed again exactly.  Then the cascade: the previous line of the same axis (-1: the first), the
+# The triangle's running sums at the centre c = k+1-N (``periodic_step``): the triangle, the boxcars
+# r_c..r_{c+L-1} and r_{c-L+1}..r_c, the N and L they were summed at, and the steps left before they
+# are summed again exactly.  Then the cascade: the previous line of the same axis (-1: the first), the
 # axis's raw estimate at this sample, and this line's input less its y_k (the next line's input).
-TRI, BOX_RIGHT, BOX_LEFT, SUM_N, RESUM_IN, PREV_LINE, RAW, STAGE_OUT = range(25, 33)
-BAND_SOS, BAND_SECTIONS = 33, 4  # the tracker's band-pass: per section (b0, b1, b2, a1, a2, z1, z2)
+TRI, BOX_RIGHT, BOX_LEFT, SUM_N, SUM_L, RESUM_IN, PREV_LINE, RAW, STAGE_OUT = range(25, 34)
+BAND_SOS, BAND_SECTIONS = 34, 4  # the tracker's band-pass: per section (b0, b1, b2, a1, a2, z1, z2)
 LINE_SIZE = BAND_SOS + 7 * BAND_SECTIONS
 # The triangle of half-width L samples has |Q| = (sin(L w dt / 2) / (L sin(w dt / 2)))^2, one half
 # at L w dt / 2 = 1.3916 (sin x / x = 1/sqrt 2): L = 2.78 / (g dt) puts the half-gain at g.
@@ -189,7 +189,7 @@ def line_arrays(rows: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     A tracked line's phase history starts as the nominal fundamental's past (phase k / N at sample
     k < 0), so that its first period is the nominal one; ring position p holds sample p - 1 modulo
     the capacity (the first sample, k = 0, is written at position 1).  The rings start at zero, so
-    the triangle's running sums start exact at zero, for the N of the row.  A line's input is the
+    the triangle's running sums start exact at zero, for the N and L of the row.  A line's input is the
     previous line's of the same axis less that line's estimate (the cascade, in the order of rows)."""
     if not rows:
         return np.zeros((0, LINE_SIZE)), np.zeros((0, 1))
@@ -199,7 +199,7 @@ def line_arrays(rows: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     last_of_axis: dict[float, int] = {}
     for j, row in enumerate(lines):
         row[TRI], row[BOX_RIGHT], row[BOX_LEFT] = 0.0, 0.0, 0.0
-        row[SUM_N], row[RESUM_IN] = row[DELAY_N], row[DELAY_N]
+        row[SUM_N], row[SUM_L], row[RESUM_IN] = row[DELAY_N], row[HALF_WIDTH], row[DELAY_N]
         row[PREV_LINE] = last_of_axis.get(row[AXIS], -1)
         last_of_axis[row[AXIS]] = j
         if row[TRACKED] > 0.0:
@@ -281,14 +281,14 @@ def _period(lines, ring, j, newest, cap) -> None:
 
 @jit
 def _exact_sums(lines, ring, j, newest, cap, n, half) -> tuple[float, float]:
-    """Line j's triangle sums T(c) = sum_m (L - |m|) r_c+m, |m| < L, at the centre c = k+1-n and at
+    """Line j's triangle sums T(c) = sum_m (L - |m|) r_{c+m}, |m| < L, at the centre c = k+1-n and at
     c - 1 (the fractional period's older neighbour), each added in the order of m, from its r ring
-    (row 3j+1, ``newest`` the position of sample k); and the boxcars R(c) = r_c + ... + r_c+L-1 and
-    B(c) = r_c-L+1 + ... + r_c.  Kept in the line as its running sums (TRI, BOX_RIGHT, BOX_LEFT),
-    summed at this n, the next exact sum one period on.  The ring's wrap-around is a compare, not
+    (row 3j+1, ``newest`` the position of sample k); and the boxcars R(c) = r_c + ... + r_{c+L-1} and
+    B(c) = r_{c-L+1} + ... + r_c.  Kept in the line as its running sums (TRI, BOX_RIGHT, BOX_LEFT),
+    summed at this n and L, the next exact sum one period on.  The ring's wrap-around is a compare, not
     a modulo per term."""
     rr = 3 * j + 1
-    a = _wrap(newest - n + 2 - half, cap)  # position of r_c+m at m = 1 - L; the older sum reads one before
+    a = _wrap(newest - n + 2 - half, cap)  # position of r_{c+m} at m = 1 - L; the older sum reads one before
     b = a - 1 if a > 0 else cap - 1
     t, t_older, right, left = 0.0, 0.0, 0.0, 0.0
     for m in range(1 - half, half):
@@ -302,7 +302,8 @@ def _exact_sums(lines, ring, j, newest, cap, n, half) -> tuple[float, float]:
             right += x
         b = a
         a = a + 1 if a + 1 < cap else 0
-    lines[j, TRI], lines[j, BOX_RIGHT], lines[j, BOX_LEFT], lines[j, SUM_N], lines[j, RESUM_IN] = t, right, left, n, n
+    lines[j, TRI], lines[j, BOX_RIGHT], lines[j, BOX_LEFT] = t, right, left
+    lines[j, SUM_N], lines[j, SUM_L], lines[j, RESUM_IN] = n, half, n
     return t, t_older
 
 
@@ -310,24 +311,24 @@ def _exact_sums(lines, ring, j, newest, cap, n, half) -> tuple[float, float]:
 def periodic_step(lines, ring, io, half_advance) -> None:
     """Every delay line of one DOB, one sample: io holds the raw estimate of each axis on entry and
     the disturbance estimate on exit (axes without lines pass through).  ``half_advance``: answer
-    (y_k + y_k+1) / 2 (the acceleration DOB) instead of y_k+1 (the velocity DOB).
+    (y_k + y_{k+1}) / 2 (the acceleration DOB) instead of y_{k+1} (the velocity DOB).
 
     One line after another, in the cascade's order: a line's input is the previous line's of its
     axis less that line's y_k (``PREV_LINE``, ``STAGE_OUT``; the axis's first line reads io), its
     answer reads only its own rings, and the axis's estimate is the sum of its lines' answers, in
     their order.  No allocation: what a sample passes from one line to the next lives in ``lines``.
 
-    A line's answer, y_k+1 = y_k+1-n + kappa T(c) / L^2 at the centre c = k+1-n (and the same at
+    A line's answer, y_{k+1} = y_{k+1-n} + kappa T(c) / L^2 at the centre c = k+1-n (and the same at
     c - 1 for a fractional period), takes its triangle sum in O(1): the triangle is two boxcars of
     L convolved, so from one centre to the next
         T(c) = T(c - 1) + (R(c) - B(c - 1))     (R, B: the boxcars of ``_exact_sums``)
     and each boxcar gains one sample and loses one.  A running sum drifts by its roundings, so the
-    sums are made again exactly once a period, and whenever n has changed (a tracked line's period,
-    or a centre moved from outside).  m samples after an exact sum the error of T is at most
+    sums are made again exactly once a period, and whenever n or L has changed (a tracked line's
+    period, or a line changed from outside).  m samples after an exact sum the error of T is at most
     2 eps m^2 L max|r| + eps m |T| (the worst case; on the 1 rad/s line, random input with an
     offset: 1.4e-8 on sums near 2.6e6 within a period, the answers within 8e-15 of the direct
     formula's, tests/test_periodic_sums.py).  A half-width of one is r_c itself: exact; the base
-    stages (N = L = 1, y_k+1 = y_k + kappa r_k) keep no ring.
+    stages (N = L = 1, y_{k+1} = y_k + kappa r_k) keep no ring.
 
     That arithmetic is written here, not in helpers that take the arrays: numba inlines such a
     kernel with a reference taken and dropped on each array, and those helpers cost 40-55 ns a
@@ -345,7 +346,7 @@ def periodic_step(lines, ring, io, half_advance) -> None:
         r = stage - y
         lines[j, STAGE_OUT] = r
         n, half = int(lines[j, DELAY_N]), int(lines[j, HALF_WIDTH])
-        if n == 1 and half == 1:  # a base stage: y_k+1 = y_k + kappa r_k (/ L^2 = 1, exactly)
+        if n == 1 and half == 1:  # a base stage: y_{k+1} = y_k + kappa r_k (/ L^2 = 1, exactly)
             y_next = y + lines[j, KAPPA] * r
             lines[j, Y_NEXT] = y_next
             io[i] += 0.5 * (y + y_next) if half_advance else y_next
@@ -368,7 +369,7 @@ def periodic_step(lines, ring, io, half_advance) -> None:
         c = p + 1 if p + 1 < cap else 0
         if half == 1:
             t, t_older = ring[rr, c], ring[rr, p]
-        elif lines[j, SUM_N] != n or lines[j, RESUM_IN] <= 0.0:
+        elif lines[j, SUM_N] != n or lines[j, SUM_L] != half or lines[j, RESUM_IN] <= 0.0:
             t, t_older = _exact_sums(lines, ring, j, w, cap, n, half)
         else:
             lines[j, RESUM_IN] -= 1.0
@@ -378,7 +379,7 @@ def periodic_step(lines, ring, io, half_advance) -> None:
             lines[j, TRI], lines[j, BOX_RIGHT] = t, right
             lines[j, BOX_LEFT] = left + ring[rr, c] - ring[rr, _wrap(p - half + 1, cap)]  # B(c)
         kappa, scale = lines[j, KAPPA], half * half
-        y_next = ring[3 * j, c] + kappa * t / scale  # y_k+1-n + kappa T(c) / L^2
+        y_next = ring[3 * j, c] + kappa * t / scale  # y_{k+1-n} + kappa T(c) / L^2
         f = lines[j, DELAY_F]
         if f > 0.0:  # a fractional period: linear interpolation with the delay n + 1
             y_next = (1.0 - f) * y_next + f * (ring[3 * j, p] + kappa * t_older / scale)
