@@ -41,3 +41,48 @@ def test_two_process_table_matches_in_process(tmp_path, name, observers):
     last = observers.split(",")[-1]
     assert (tmp_path / "fly" / f"{last}-sim.tlog").stat().st_size > 0
     assert (tmp_path / "fly" / f"{last}-ctl.tlog").stat().st_size > 0
+
+
+def _frames(tlog):
+    from pymavlink import mavutil
+
+    conn = mavutil.mavlink_connection(str(tlog))
+    while (msg := conn.recv_match()) is not None:
+        yield msg.get_msgbuf()
+
+
+def test_fly_with_a_signing_key_signs_every_message_both_ways(tmp_path):
+    """--signing-key reaches both processes: every frame either of them sent (their tlogs) is MAVLink 2
+    with the signed flag, and pymavlink, given the key and no unsigned allowance, accepts each one."""
+    from pymavlink.dialects.v20 import common as mavlink2
+
+    key = bytes(range(32))
+    key_file = tmp_path / "link.key"
+    key_file.write_bytes(key)
+    key_file.chmod(0o600)
+    cmd = [sys.executable, "-m", "mavdob", "fly", "--duration", "0.3", "--observers", "proposed", "--signing-key",
+           str(key_file), "--out", str(tmp_path / "fly"), "--json", str(tmp_path / "fly.json"), "--no-plots"]
+    done = subprocess.run(cmd, check=True, timeout=300, capture_output=True, text=True)
+    assert "(lockstep, signed, the simulator's count)" in done.stderr
+    assert json.loads((tmp_path / "fly.json").read_text())["observers"]["proposed"]["status"] == "ok"
+    for side, sent in (("sim", {"HIL_SENSOR", "ATTITUDE", "LOCAL_POSITION_NED"}), ("ctl", {"HIL_ACTUATOR_CONTROLS"})):
+        checker = mavlink2.MAVLink(None)
+        checker.signing.secret_key = key
+        checker.signing.sign_outgoing = False
+        seen = set()
+        for buf in _frames(tmp_path / "fly" / f"proposed-{side}.tlog"):
+            assert buf[0] == 0xFD and buf[2] & 0x01, (side, buf[:10].hex())  # MAVLink 2, signed
+            msg = checker.parse_char(bytes(buf))  # raises on a bad signature (no allow_unsigned_callback)
+            assert msg is not None and msg.get_type() != "BAD_DATA"
+            seen.add(msg.get_type())
+        assert sent <= seen, (side, seen)
+
+
+def test_fly_refuses_an_unreadable_key_file_before_starting_anything(tmp_path):
+    empty = tmp_path / "empty.key"
+    empty.write_bytes(b"")
+    done = subprocess.run([sys.executable, "-m", "mavdob", "fly", "--signing-key", str(empty), "--out",
+                           str(tmp_path / "fly")], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2
+    assert "--signing-key" in done.stderr and "empty" in done.stderr
+    assert not (tmp_path / "fly").exists() or not any((tmp_path / "fly").iterdir())

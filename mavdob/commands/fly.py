@@ -21,6 +21,8 @@ EXAMPLE = """examples:
   mavdob fly --duration 5 --compare-inprocess       # also run in-process and print the difference
   # as PX4 flies its simulators: raw sensors only, the controller estimates its own state
   mavdob fly --scenario realistic --profile px4 --state-source estimate --observers conventional,proposed
+  # every message signed (MAVLink 2 signing) and checked by each process's guard
+  head -c 32 /dev/urandom > link.key && mavdob fly --observers proposed --signing-key link.key
 """
 
 
@@ -39,6 +41,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "HIL_STATE_QUATERNION, as PX4's simulators (mavdob-sim --profile; default: default)")
     p.add_argument("--state-source", choices=("auto", "attitude", "hil-state", "estimate"), default="auto",
                    help="where the controller takes its state from (mavdob controller --state-source; default: auto)")
+    p.add_argument("--signing-key", type=Path, metavar="FILE",
+                   help="both processes sign every message with this key and accept only messages signed with "
+                        "it (their --signing-key: 32 raw bytes, 64 hex digits or a passphrase)")
 
 
 def run(args) -> int:
@@ -49,13 +54,25 @@ def run(args) -> int:
     scenario = scenario_from_args(args.scenario, args.duration, "mavdob fly")
     if scenario is None:
         return 2
+    link_args = []
+    if args.signing_key is not None:
+        from mavdob.link.signing import KeyFileError, load_key
+
+        try:  # a bad key file is refused here, before two processes start only to refuse it each
+            load_key(args.signing_key, warn=lambda _text: None)  # each process warns for itself
+        except KeyFileError as exc:
+            print(f"mavdob fly: --signing-key: {exc}", file=sys.stderr)
+            return 2
+        link_args = ["--signing-key", str(args.signing_key)]
     args.out.mkdir(parents=True, exist_ok=True)
     results = {}
     for observer in args.observers:
         print(f"flying '{scenario.name}' with observer '{observer}' ...", file=sys.stderr)
         paths = fly_one(args.scenario, scenario, observer, args.out, scenario.duration_s,
-                        sim_args=["--profile", args.profile], ctl_args=["--state-source", args.state_source])
+                        sim_args=["--profile", args.profile, *link_args],
+                        ctl_args=["--state-source", args.state_source, *link_args])
         sim_summary = json.loads(paths["sim.json"].read_text())
+        print(link_line(sim_summary, signed=bool(link_args)), file=sys.stderr)
         diverged_at = None
         if sim_summary.get("status") == "diverged":
             diverged_at = sim_summary["steps"] * sim_summary["dt_us"] / 1e6
@@ -73,6 +90,18 @@ def run(args) -> int:
     if not args.no_plots:
         write_plots(scenario, results, args.out / "figures")
     return 0
+
+
+def link_line(sim_summary: dict, signed: bool) -> str:
+    """The simulator's own account of the flight's link: steps per second of wall time (its JSON's
+    steps_per_s: the steps after the first answer over the flight's wall time)."""
+    rate, steps = sim_summary.get("steps_per_s"), sim_summary.get("steps")
+    how = "signed" if signed else "unsigned"
+    if not rate:
+        return f"  link: {steps} steps ({how}), too few to time"
+    dt_s = sim_summary.get("dt_us", 0) / 1e6
+    x = f", {rate * dt_s:.2f}x real time" if dt_s else ""
+    return f"  link: {steps} steps, {rate:.0f} steps/s of wall time{x} (lockstep, {how}, the simulator's count)"
 
 
 def compare_tables(two_process: dict, in_process: dict) -> str:
