@@ -12,6 +12,9 @@ Conventions that keep the compiled code cheap to call and quick to load:
     that the caller allocates (returning a new array from compiled code costs more than the
     arithmetic here);
   - fastmath=False: IEEE arithmetic, so compiled and plain Python agree to rounding;
+  - error_model="numpy": a float division by zero gives inf or nan, as numpy does, instead of a
+    test before every division that raises ZeroDivisionError (the same numbers otherwise; a
+    non-finite state is what the loops already check for: ``simulator.all_finite``);
   - matrix-vector products through ``matvec``, not ``@``: in compiled code ``@`` calls BLAS, whose
     call costs several times the arithmetic of our 3x3 to 42x45 products;
   - arrays copied into slices through ``assign(dst, src)``, not ``dst[:] = src``: numba compiles
@@ -92,7 +95,8 @@ def _cache_dir():
 
 
 def jit(fn):
-    """Compile ``fn`` with numba (nopython, cached, IEEE arithmetic); the identity without numba.
+    """Compile ``fn`` with numba (nopython, cached, IEEE arithmetic, numpy's error model); the
+    identity without numba.
 
     Kernels are inlined into the kernels that call them (numba's ``inline="always"``): numba takes
     a reference on every array argument of a call and drops it at the return, an atomic add each,
@@ -108,7 +112,7 @@ def jit(fn):
     if numba is None:
         return fn
     with _cache_dir():
-        return numba.njit(cache=True, fastmath=False, inline="always")(fn)
+        return numba.njit(cache=True, fastmath=False, error_model="numpy", inline="always")(fn)
 
 
 def is_compiled(fn) -> bool:
@@ -147,12 +151,20 @@ def matvec(A, x):
     """A @ x as a plain loop (see the module docstring).  Column by column, so that a column-major A
     is read in memory order and the rows are summed side by side; each y[i] still adds its terms
     in the order of j, as a dot product does."""
-    y = np.zeros(A.shape[0])
+    y = np.empty(A.shape[0])
+    matvec_into(A, x, y)
+    return y
+
+
+@jit
+def matvec_into(A, x, y) -> None:
+    """``matvec`` written to y (A.shape[0] long), for kernels that run every sample (no allocation)."""
+    for i in range(A.shape[0]):
+        y[i] = 0.0
     for j in range(A.shape[1]):
         xj = x[j]
         for i in range(A.shape[0]):
             y[i] += A[i, j] * xj
-    return y
 
 
 @jit

@@ -48,16 +48,25 @@ def wrap_pi(angle_rad: float) -> float:
 def rotation_zyx(phi: float, theta: float, psi: float) -> np.ndarray:
     """Body-to-world rotation R = Rz(psi) Ry(theta) Rx(phi).  Its third column is eq. (9)'s thrust
     direction (with the sphi*cpsi of eq. (21) in the second row, see ERRATA.md)."""
+    r = rotation_zyx_of(phi, theta, psi)
+    # Element by element: a nested list literal would build four lists on every call in compiled code.
+    R = np.empty((3, 3))
+    for i in range(9):
+        R[i // 3, i % 3] = r[i]
+    return R
+
+
+@jit
+def rotation_zyx_of(phi: float, theta: float, psi: float) -> tuple:
+    """``rotation_zyx`` as nine floats, row by row (R[i, j] = r[3 i + j]), for kernels: a tuple lives
+    in registers, while an array costs an allocation and its reference counts (the sensors and the
+    core ask for a rotation every sample)."""
     cf, sf = math.cos(phi), math.sin(phi)
     ct, st = math.cos(theta), math.sin(theta)
     cp, sp = math.cos(psi), math.sin(psi)
-    # Element by element: a nested list literal would build four lists on every call in compiled
-    # code (the sensors and the core call this every sample).
-    R = np.empty((3, 3))
-    R[0, 0], R[0, 1], R[0, 2] = cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf
-    R[1, 0], R[1, 1], R[1, 2] = sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf
-    R[2, 0], R[2, 1], R[2, 2] = -st, ct * sf, ct * cf
-    return R
+    return (cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf,
+            sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf,
+            -st, ct * sf, ct * cf)
 
 
 def quaternion_from_euler(phi: float, theta: float, psi: float) -> np.ndarray:

@@ -52,13 +52,20 @@ N_STATE = 16
 @jit
 def generalized_forces(w, alloc, spin) -> tuple[float, float, float, float, float]:
     """Eq. (10) and (8): (U1, U2, U3, U4, Omega) from rotor speeds w; alloc = A of eq. (10), spin = s_i."""
+    return generalized_forces_of(w[0], w[1], w[2], w[3], alloc, spin)
+
+
+@jit
+def generalized_forces_of(w0, w1, w2, w3, alloc, spin) -> tuple[float, float, float, float, float]:
+    """``generalized_forces`` of four rotor speeds given as floats (the derivative passes its state's,
+    without the view of x[12:16] that costs two reference counts at each of its five calls a step)."""
     # signed squares: a reversible rotor pushes both ways (scalars: no temporary array)
-    s0, s1, s2, s3 = w[0] * abs(w[0]), w[1] * abs(w[1]), w[2] * abs(w[2]), w[3] * abs(w[3])
+    s0, s1, s2, s3 = w0 * abs(w0), w1 * abs(w1), w2 * abs(w2), w3 * abs(w3)
     U1 = alloc[0, 0] * s0 + alloc[0, 1] * s1 + alloc[0, 2] * s2 + alloc[0, 3] * s3
     U2 = alloc[1, 0] * s0 + alloc[1, 1] * s1 + alloc[1, 2] * s2 + alloc[1, 3] * s3
     U3 = alloc[2, 0] * s0 + alloc[2, 1] * s1 + alloc[2, 2] * s2 + alloc[2, 3] * s3
     U4 = alloc[3, 0] * s0 + alloc[3, 1] * s1 + alloc[3, 2] * s2 + alloc[3, 3] * s3
-    Om = spin[0] * w[0] + spin[1] * w[1] + spin[2] * w[2] + spin[3] * w[3]
+    Om = spin[0] * w0 + spin[1] * w1 + spin[2] * w2 + spin[3] * w3
     return U1, U2, U3, U4, Om
 
 
@@ -70,7 +77,7 @@ def derivative(x, omega_cmd, d, c, alloc, spin, out) -> None:
     1 with a ground or 0, the ground's height Z = h)."""
     m, g, Ixx, Iyy, Izz, JT, k_motor = c[0], c[1], c[2], c[3], c[4], c[5], c[6]
     phi, theta, psi, p, q, r = x[6], x[7], x[8], x[9], x[10], x[11]
-    U1, U2, U3, U4, Om = generalized_forces(x[12:16], alloc, spin)
+    U1, U2, U3, U4, Om = generalized_forces_of(x[12], x[13], x[14], x[15], alloc, spin)
     sf, cf = math.sin(phi), math.cos(phi)
     st, ct = math.sin(theta), math.cos(theta)
     sp, cp = math.sin(psi), math.cos(psi)

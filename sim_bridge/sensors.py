@@ -17,7 +17,7 @@ import numpy as np
 
 from mavdob._jit import jit
 from mavdob.config import NoiseSpec
-from mavdob.frames import flip_yz, rotation_zyx
+from mavdob.frames import flip_yz, rotation_zyx, rotation_zyx_of
 from mavdob.params import (
     EARTH_FIELD_NED_GAUSS,
     ISA_LAPSE_RATE_K_M,
@@ -31,13 +31,13 @@ from mavdob.signals import Measurement
 def sense(state, accel_world_m_s2, normals, std, accel_bias, gyro_bias, g, out) -> None:
     """The 15 measured values (specific force, body rates, Euler angles, position, velocity) of the
     state (see model.py) moving with acceleration a (NWU), with white noise std * normals and biases."""
-    R = rotation_zyx(state[6], state[7], state[8])
+    r = rotation_zyx_of(state[6], state[7], state[8])  # R[i, j] = r[3 i + j], no array
     a0, a1, a2 = accel_world_m_s2[0], accel_world_m_s2[1], accel_world_m_s2[2] + g
     for i in range(3):
         # f = R^T (a - g_vec), g_vec = (0, 0, -g); summed as matvec(R.T, a) sums (the same rounding)
-        f = 0.0 + R[0, i] * a0
-        f += R[1, i] * a1
-        f += R[2, i] * a2
+        f = 0.0 + r[i] * a0
+        f += r[3 + i] * a1
+        f += r[6 + i] * a2
         out[i] = f + accel_bias[i] + normals[i] * std[i]
         out[3 + i] = state[9 + i] + gyro_bias[i] + normals[3 + i] * std[3 + i]
         out[6 + i] = state[6 + i] + normals[6 + i] * std[6 + i]

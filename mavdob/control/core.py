@@ -14,8 +14,8 @@ import numpy as np
 from mavdob._jit import assign, jit, preload
 from mavdob.config import ObserverSpec, ReferenceSpec, Scenario
 from mavdob.control.laws import AttitudeController, PositionController, attitude_law, command_filter_step, position_law
-from mavdob.control.filters import filter_step, yaw_rate_prefilter
-from mavdob.frames import rotation_zyx
+from mavdob.control.filters import filter_step_with, yaw_rate_prefilter
+from mavdob.frames import rotation_zyx_of
 from mavdob.control.mixer import Mixer, mix
 from mavdob.control.observers import AccelerationDOB, VelocityDOB, filter_arrays
 from mavdob.control.periodic import periodic_step
@@ -34,6 +34,11 @@ class CoreTelemetry:
     u_demand: np.ndarray = field(default_factory=lambda: np.zeros(4))
     pos_d_m: np.ndarray = field(default_factory=lambda: np.zeros(3))  # the reference flown (NWU)
     saturated: bool = False
+
+
+# core_step's small vectors at the head of its scratch (dob_in 6, mu 3, angles_d 2, vel_d 3, acc_d 3);
+# then the prefiltered body rates (3), then the filters' (y, x[k+1]).
+WORK_VECTORS = 17
 
 
 class ControllerCore:
@@ -70,12 +75,17 @@ class ControllerCore:
         # What core_step needs besides the measurement: constants, and state arrays that it
         # advances in place (so these references stay valid).
         cf = self.attitude.command_filter
+        abdob_f, vbdob_f = filter_arrays(self.abdob, 3), filter_arrays(self.vbdob, 6)
         self._kernel_args = (
             self.g, self.inertia, self._setpoint_m, self.reference_c, self.reference_state,
             self.position.constants, self.attitude.constants,
-            *filter_arrays(self.abdob, 3), *filter_arrays(self.vbdob, 6), cf.coeffs, cf.state, *self.rate_filter,
+            *abdob_f, *vbdob_f, cf.coeffs, cf.state, *self.rate_filter,
             self.mixer.A, self.mixer.A_inv, self.mixer.w2_min, self.mixer.w2_max,
             self.mu_applied, self.ang_acc_applied,
+            # core_step's scratch, made once (an array allocated every sample costs about 20 ns):
+            # its small vectors, the prefiltered rates (3), then the largest filter's (y (3), x[k+1])
+            np.zeros(WORK_VECTORS + 3 + 3 + max(abdob_f[1].size, vbdob_f[1].size, self.rate_filter[1].size)),
+            np.zeros((3, 2)),  # the command-filtered desired angles and their derivatives
         )
         # Loaded now, not at the first sample (see _jit.preload); on copies, so the state stays.
         scratch = [a.copy(order="K") if isinstance(a, np.ndarray) else a for a in self._kernel_args]
@@ -189,40 +199,41 @@ def core_step(
     ``_kernel_args`` and into the unpacking below, at the same place."""
     (g, inertia, setpoint, ref_c, ref_s, position_c, attitude_c, abdob_M, abdob_x, abdob_lines, abdob_ring,
      vbdob_M, vbdob_x, vbdob_lines, vbdob_ring, cf_coeffs, cf_state, rate_M, rate_x,
-     mix_A, mix_A_inv, w2_min, w2_max, mu_applied, ang_acc_applied) = core
-    # The small vectors below share one scratch array (this runs every sample).
-    scratch = np.zeros(17)
-    dob_in, mu, angles_d, vel_d, acc_d = scratch[0:6], scratch[6:9], scratch[9:11], scratch[11:14], scratch[14:17]
+     mix_A, mix_A_inv, w2_min, w2_max, mu_applied, ang_acc_applied, work, desired) = core
+    # The small vectors below share the core's scratch (``work``: no allocation a sample).
+    dob_in, mu, angles_d, vel_d, acc_d = work[0:6], work[6:9], work[9:11], work[11:14], work[14:17]
+    z = work[WORK_VECTORS + 3:]  # the filters' (y, x[k+1])
     if rate_x.size > 0:  # the yaw-rate prefilter (ControllerParams.yaw_rate_cutoff_hz): what the VbDOB and eq. (42)-(45) see
-        w_body = np.empty(3)
-        filter_step(rate_M, rate_x, omega_body, w_body)
+        w_body = work[WORK_VECTORS:WORK_VECTORS + 3]
+        filter_step_with(rate_M, rate_x, omega_body, w_body, z)
         omega_body = w_body
-    R = rotation_zyx(euler[0], euler[1], euler[2])
+    for i in range(WORK_VECTORS):
+        work[i] = 0.0
+    r = rotation_zyx_of(euler[0], euler[1], euler[2])  # R[i, j] = r[3 i + j]
     by_attitude = position_c[12] > 0.0  # ControllerParams.abdob_input == "attitude"
     for i in range(3):
         a = 0.0  # (R v)_i summed as matvec sums it (the same rounding)
         if by_attitude:  # specific force less the applied thrust per mass (0, 0, U1/m), into the world
             for j in range(3):
-                a += R[i, j] * (f_body[j] - mu_applied[j])
+                a += r[3 * i + j] * (f_body[j] - mu_applied[j])
             dob_in[i] = a
         else:  # measured world acceleration a = R f + (0, 0, -g), less the applied mu
             for j in range(3):
-                a += R[i, j] * f_body[j]
+                a += r[3 * i + j] * f_body[j]
             dob_in[i] = (a - g if i == 2 else a) - mu_applied[i]
     phase = reference_step(pos, vel, setpoint, ref_c, ref_s, pos_d, vel_d, acc_d)
     if phase == AIRBORNE:  # the observers run
-        filter_step(abdob_M, abdob_x, dob_in[0:3], f_hat)  # AbDOB, eq. (26)
+        filter_step_with(abdob_M, abdob_x, dob_in[0:3], f_hat, z)  # AbDOB, eq. (26)
         periodic_step(abdob_lines, abdob_ring, f_hat, True)  # its delay lines, if any (control/periodic.py)
         for i in range(3):
             dob_in[i], dob_in[3 + i] = omega_body[i], ang_acc_applied[i]
-        filter_step(vbdob_M, vbdob_x, dob_in, tau_hat)  # VbDOB, eq. (33)
+        filter_step_with(vbdob_M, vbdob_x, dob_in, tau_hat, z)  # VbDOB, eq. (33)
         periodic_step(vbdob_lines, vbdob_ring, tau_hat, False)
     else:  # on the ground before take-off or after landing: held, no integration of its reaction
         for i in range(3):
             f_hat[i], tau_hat[i] = 0.0, 0.0
 
     u1, phi_d, theta_d = position_law(pos, vel, pos_d, vel_d, acc_d, f_hat, position_c, mu)
-    desired = np.empty((3, 2))
     angles_d[0], angles_d[1] = phi_d, theta_d
     command_filter_step(angles_d, euler[0:2], cf_coeffs, cf_state, cf_initialise, desired)
     u_demand[0] = u1

@@ -186,8 +186,16 @@ def filter_step(M: np.ndarray, x: np.ndarray, u: np.ndarray, y: np.ndarray) -> N
     order of j, as ``matvec``'s dense loop does; the terms it skips are exact zeros, and adding
     +-0 to a sum that starts at +0 changes nothing, so the numbers are the dense product's, bit
     for bit.  Without building (x, u): this runs twice every sample."""
+    filter_step_with(M, x, u, y, np.empty(y.size + x.size))
+
+
+@jit
+def filter_step_with(M: np.ndarray, x: np.ndarray, u: np.ndarray, y: np.ndarray, z: np.ndarray) -> None:
+    """``filter_step`` in the caller's scratch z (at least y.size + x.size long): the controller
+    core keeps one for every sample instead of allocating it (about 20 ns and two reference counts)."""
     n, ny = x.size, y.size
-    z = np.zeros(ny + n)
+    for i in range(ny + n):
+        z[i] = 0.0
     for e in range(M.shape[0]):
         i, j = int(M[e, 0]), int(M[e, 1])
         z[i] += M[e, 2] * (x[j] if j < n else u[j - n])

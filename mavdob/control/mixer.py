@@ -21,7 +21,7 @@ import math
 
 import numpy as np
 
-from mavdob._jit import jit, matvec
+from mavdob._jit import jit, matvec_into
 from mavdob.airframe import allocation_matrix, control_from_omega
 from mavdob.params import VehicleParams
 from mavdob.signals import RotorCommand
@@ -47,7 +47,8 @@ def mix(u: np.ndarray, A: np.ndarray, A_inv: np.ndarray, lo: float, hi: float, o
     lo, hi: bounds on the signed squares w|w|.  Writes omega (rad/s) and the (U1..U4) they achieve,
     eq. (10); returns True when the demand had to be cut."""
     cols = A_inv
-    w2 = matvec(cols, u)
+    w2 = omega  # the squares first, in omega's own storage (no array a sample); omega[i] last
+    matvec_into(cols, u, w2)
     saturated = False
     for i in range(w2.size):
         saturated = saturated or w2[i] < lo or w2[i] > hi
@@ -61,13 +62,13 @@ def mix(u: np.ndarray, A: np.ndarray, A_inv: np.ndarray, lo: float, hi: float, o
         w2_rp = c0 * u1 + d_rp
         d_y = cols[:, 3] * u[3]
         w2 = np.minimum(np.maximum(w2_rp + _largest_scale(w2_rp, d_y, lo, hi) * d_y, lo), hi)
-    for i in range(w2.size):
-        omega[i] = np.sign(w2[i]) * math.sqrt(abs(w2[i]))
-    for i in range(A.shape[0]):  # A @ w2, summed in matvec's order
+    for i in range(A.shape[0]):  # A @ w2, summed in matvec's order (before omega overwrites w2)
         acc = 0.0
         for j in range(w2.size):
             acc += A[i, j] * w2[j]
         u_achieved[i] = acc
+    for i in range(w2.size):  # element by element: w2 may be omega itself
+        omega[i] = np.sign(w2[i]) * math.sqrt(abs(w2[i]))
     return saturated
 
 
