@@ -128,3 +128,44 @@ def test_the_disturbance_carried_to_the_next_sample_is_the_one_at_its_time(subst
         d = np.empty(6)
         periodic(k * sc.dt_s, dist.waves, dist.gains, d)
         assert np.array_equal(run.disturbance[k], d), k
+
+
+# Counts numba's allocations (NRT statistics, switched on by NUMBA_NRT_STATS before numba starts:
+# hence a fresh interpreter) over 10 and over 100 steps of one flight.  The loop's own arrays and the
+# arguments' wrappers are made once per call, so a kernel that allocated an array every step would
+# make the second count larger by 90 times its allocations.
+ALLOCATIONS_PER_CALL = """
+import json, sys
+import numpy as np
+from numba.core.runtime import rtsys
+from mavdob.config import load_scenario
+from mavdob.studies import batch
+sc = load_scenario(sys.argv[1])
+v = batch.Vehicle(sc, sys.argv[2], np.random.default_rng(sc.seed))
+acc, rec, counts = np.zeros(batch.METRIC_SIZE), batch._not_recorded(), []
+for k0, k1 in ((0, 10), (10, 20), (20, 120)):
+    before = rtsys.get_allocation_stats().alloc
+    batch.fly(v.sim_args, v.state, v.omega_held, v.core._kernel_args, v.noise, v.setpoint, k0, k1, v.settle_step,
+              acc, *rec)
+    counts.append(rtsys.get_allocation_stats().alloc - before)
+print(json.dumps(counts))
+"""
+
+
+@pytest.mark.parametrize(("scenario", "observer"), [("paper", "proposed"), ("realistic", "internal-model")])
+def test_a_control_step_allocates_no_array(scenario, observer):
+    import json
+    import os
+    import subprocess
+    import sys
+
+    from mavdob._jit import is_compiled
+
+    if not is_compiled(batch.fly):
+        pytest.skip("numba absent or NUMBA_DISABLE_JIT set")
+    env = {**os.environ, "NUMBA_NRT_STATS": "1"}
+    out = subprocess.run([sys.executable, "-c", ALLOCATIONS_PER_CALL, scenario, observer], env=env, check=True,
+                         capture_output=True, text=True).stdout
+    ten, ten_again, hundred = json.loads(out)
+    assert ten > 0  # the statistics are on: the call's own arrays are counted
+    assert ten == ten_again == hundred
