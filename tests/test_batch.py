@@ -152,7 +152,8 @@ print(json.dumps(counts))
 """
 
 
-@pytest.mark.parametrize(("scenario", "observer"), [("paper", "proposed"), ("realistic", "internal-model")])
+@pytest.mark.parametrize(("scenario", "observer"), [("paper", "proposed"), ("realistic", "internal-model"),
+                                                  ("paper", "periodic"), ("drift", "adaptive")])
 def test_a_control_step_allocates_no_array(scenario, observer):
     import json
     import os
