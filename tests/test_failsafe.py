@@ -19,10 +19,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from mavdob.config import load_scenario
 from mavdob.link import codec
 from mavdob.link.node import FailsafeParams, MODE_FAILSAFE, MODE_HOLD, MODE_NORMAL, MODE_STARTUP
 from pymavlink.dialects.v20 import common
-from sim_bridge.bridge import MSG_HIL_STATE_QUATERNION
+from sim_bridge.bridge import MSG_HIL_STATE_QUATERNION, SimBridge
 from test_guard import (ControllerHarness, Relay, SimHarness, free_udp_port, pack, parse_all, parser, spawn, spawn_ready,
                         stop, wait_until)
 
@@ -322,28 +323,32 @@ def test_simulator_killed_mid_flight_and_restarted_the_controller_starts_a_new_s
 # A controller restarted mid-flight (issue 12, item 5)
 
 
-def _restart_mid_flight(failsafe: FailsafeParams, steps_after: int):
-    """realistic at 1 kHz over loopback: controller A flies 0.5 s; then no controller for 0.6 s, the
-    rotors idle as the simulator's do after its hold time (the vehicle falls); then controller B, a
-    fresh node on its own socket, gets the flight.  The simulator is stepped here, sample by sample,
-    on the answers' rotor speeds (decoded as mavdob-sim decodes them).  Returns (B's harness, the
-    true positions and velocities of B's samples)."""
+def _restart_mid_flight(failsafe: FailsafeParams, steps_after: int, flown: int = 500, idle_steps: int = 600,
+                        seed: int | None = None):
+    """realistic at 1 kHz over loopback: controller A flies ``flown`` samples (0.5 s); then no
+    controller for ``idle_steps`` (0.6 s), the rotors idle as the simulator's do after its hold
+    time (the vehicle falls); then controller B, a fresh node on its own socket, gets the flight.
+    The simulator is stepped here, sample by sample, on the answers' rotor speeds (decoded as
+    mavdob-sim decodes them), with the harness's noise seed or ``seed``.  Returns (B's harness,
+    the true positions, velocities and Euler angles of B's samples)."""
     a = ControllerHarness(scenario="realistic")
+    if seed is not None:
+        a.sim = SimBridge(None, a.scenario, seed=seed)
     sim, vehicle = a.sim.sim, a.scenario.vehicle
     try:
-        for k in range(500):
+        for k in range(flown):
             sim.step(codec.decode_actuator_controls(a.step(k), vehicle).omega_rad_s)
     finally:
         a.close()
     idle = np.full(4, max(vehicle.omega_min_rad_s, 0.0))
-    for k in range(500, 1100):
+    for k in range(flown, flown + idle_steps):
         sim.measure()  # the noise draws the simulator makes while nobody answers
         sim.step(idle)
     b = ControllerHarness(scenario="realistic", failsafe=failsafe)
     b.sim = a.sim  # the same flight goes on
     truth = []
-    for k in range(1100, 1100 + steps_after):
-        truth.append(np.concatenate([sim.state[0:3], sim.state[3:6]]))
+    for k in range(flown + idle_steps, flown + idle_steps + steps_after):
+        truth.append(np.concatenate([sim.state[0:3], sim.state[3:6], sim.state[6:9]]))
         sim.step(codec.decode_actuator_controls(b.step(k), vehicle).omega_rad_s)
         if np.linalg.norm(sim.state[0:3] - b.scenario.reference.setpoint_m) > 20.0:
             break  # diverged: no need to fly on
@@ -382,10 +387,45 @@ def test_controller_restarted_mid_flight_brakes_and_recaptures_before_its_core_t
     assert 0.05 * flown_s - 0.1 < climbed < 0.05 * flown_s + 0.1, (climbed, flown_s)
     assert b.node.core.setpoint_m[2] == pytest.approx(stop[2] + 0.05 * flown_s, abs=0.02)
     # without the recapture (a core at the nominal set point at once) the same restart is lost
-    b, truth = _restart_mid_flight(FailsafeParams(takeover_offset_m=1e9, takeover_speed_m_s=1e9), 6000)
+    anywhere = FailsafeParams(takeover_offset_m=1e9, takeover_speed_m_s=1e9, takeover_tilt_rad=np.pi)
+    b, truth = _restart_mid_flight(anywhere, 6000)
     b.close()
     assert b.node.counters.recapture_starts == 0 and b.node.counters.failsafe_entries == 0
     assert np.abs(truth[:, 0:2] - b.scenario.reference.setpoint_m[0:2]).max() > 1.0
+
+
+def test_controller_restarted_while_the_vehicle_is_tilted_levels_it_before_its_core_takes_over():
+    """The intermittent failure of the restart test above (the vehicle 2.5 m off after the new
+    controller took over), made deterministic: lockstep, so the simulator waits for the new
+    controller and no sim time passes; mavdob-sim's noise seed (the scenario's); the new
+    controller's first sample is sample 411, where _wait_for_step let the kill land on some runs.
+    There the vehicle is 0.02 m from the set point at 0.01 m/s, which the position and speed rule
+    let a fresh core take, but rolled 4.9 deg and pitched -4.5 deg by A's start-up transient: that
+    fresh core, knowing no disturbance, commanded level at once and was 1 m off within 1.1 s.
+    Now it levels the vehicle first (the failsafe, fresh state) and hands over level and slow."""
+    scenario_seed = load_scenario("realistic").seed
+    fs = FailsafeParams()
+    b, truth = _restart_mid_flight(fs, 3000, flown=411, idle_steps=0, seed=scenario_seed)
+    b.close()  # the node's thread stopped: its record is complete
+    pos, vel, euler = truth[:, 0:3], truth[:, 3:6], truth[:, 6:9]
+    tilt = np.arccos(np.cos(euler[:, 0]) * np.cos(euler[:, 1]))
+    setpoint = np.array(b.scenario.reference.setpoint_m)
+    assert np.linalg.norm(pos[0] - setpoint) < fs.takeover_offset_m and np.linalg.norm(vel[0]) < fs.takeover_speed_m_s
+    assert tilt[0] > 2 * fs.takeover_tilt_rad  # B's first state: near and slow, but tilted
+    c, mode = b.node.counters, b.node.record_arrays()["mode"]
+    assert c.recapture_starts == 1 and c.recoveries == 1 and c.failsafe_entries == 1
+    assert any(re.search(r"tilted 6\.\d deg.*braking to a stop", line) for line in b.logs), b.logs
+    handover = int(np.argmax(mode == MODE_NORMAL))
+    assert set(mode[:handover]) == {MODE_FAILSAFE} and set(mode[handover:]) == {MODE_NORMAL}
+    # the truth, not the noisy state the supervisor saw
+    assert tilt[handover] < 1.5 * fs.takeover_tilt_rad and np.linalg.norm(vel[handover]) < 0.15
+    assert np.abs(pos - setpoint).max() < 0.1  # the restart test's bound is 0.2 m
+    # the rule that was: a fresh core at once, from that tilted state, loses the vehicle
+    b, truth = _restart_mid_flight(FailsafeParams(takeover_tilt_rad=np.pi), 3000, flown=411, idle_steps=0,
+                                   seed=scenario_seed)
+    b.close()
+    assert b.node.counters.recapture_starts == 0 and b.node.counters.failsafe_entries == 0
+    assert np.abs(truth[:, 0:3] - setpoint).max() > 1.0
 
 
 # --------------------------------------------------------------------------------------------

@@ -199,3 +199,26 @@ def test_taking_over_brakes_first_when_far_or_moving(pos_offset, vel, braked):
     # once the core has flown, the same state is just flown on (the takeover rule is for a session's start)
     if not braked:
         assert s.step(3_001_000, *AT_REST, at(SETPOINT + (0.0, 0.0, -1.0), vel), 0).mode == MODE_NORMAL
+
+
+def test_a_tilted_first_state_brakes_first_and_the_hand_over_waits_for_level():
+    """On the set point and at rest, but rolled 4.9 deg and pitched -4.5 deg (what a controller
+    restarted mid-flight found on realistic, FailsafeParams.takeover_tilt_rad): braked first.  The
+    hand-over then waits until the vehicle has been slow and level for recover_s on end."""
+    fs = FailsafeParams()
+    s = supervisor()
+    tilted = np.radians([4.9, -4.5, 0.0])
+    d = s.step(0, *AT_REST, at(euler=tilted), 0)
+    assert (d.mode, d.event) == (MODE_FAILSAFE, sv.RECAPTURE) and "tilted 6.6 deg" in d.detail
+    assert d.omega_rad_s[0] != d.omega_rad_s[2]  # the failsafe rights it (a torque), it does not just hover
+    recover_samples = round(fs.recover_s * 1e6 / DT_US)
+    for k in range(1, 3 * recover_samples):  # slow but still tilted: no hand-over however long
+        assert s.step(k * DT_US, *AT_REST, at(euler=tilted), 0).mode == MODE_FAILSAFE
+    just_level = np.array([fs.takeover_tilt_rad * 0.99, 0.0, 0.0])
+    k0 = 3 * recover_samples
+    modes = [s.step((k0 + k) * DT_US, *AT_REST, at(euler=just_level), 0).mode for k in range(recover_samples + 1)]
+    assert modes[:recover_samples] == [MODE_FAILSAFE] * recover_samples and modes[-1] == MODE_NORMAL
+    # just past the bound, a first state is braked too
+    over = np.array([fs.takeover_tilt_rad * 1.01, 0.0, 0.0])
+    assert supervisor().step(0, *AT_REST, at(euler=over), 0).event == sv.RECAPTURE
+    assert supervisor().step(0, *AT_REST, at(euler=just_level), 0).mode == MODE_NORMAL

@@ -54,7 +54,7 @@ class FailsafeParams:
     return_speed_m_s: float = 0.05  # after a failsafe, the set point moves back from where the vehicle was at this speed
     brake_gain_1_s: float = 2.0  # failsafe with fresh state again: horizontal (m/s^2) per (m/s), to stop the drift...
     brake_tilt_max_rad: float = 0.2  # ...tilting at most this much
-    recover_speed_m_s: float = 0.1  # ...and the core takes over once the speed is below this
+    recover_speed_m_s: float = 0.1  # ...and the core takes over below this speed (and level: takeover_tilt_rad)
     # Taking over (the first fresh state of a session, e.g. a controller restarted mid-flight): a fresh
     # core at the scenario's set point only when the vehicle is this close to it and this slow, else
     # the brake-and-recapture path.  Why: with Table I's gains and the proposed observer (realistic,
@@ -67,12 +67,25 @@ class FailsafeParams:
     # safe side.
     takeover_offset_m: float = 0.1
     takeover_speed_m_s: float = 0.1
+    # ...and this close to level (tilt = acos(cos phi cos theta)), which the recovery also waits for
+    # (speed and tilt for recover_s on end).  A fresh core's observers know no disturbance yet, so
+    # it commands the attitude of an undisturbed hover at once; a vehicle the old controller held
+    # tilted against the disturbance gets a step, and the proposed VbDOB, whose model lacks the
+    # 20 ms motor lag, and the rotors the old controller left spread, drive the mixer into its
+    # bounds.  Measured on realistic in lockstep, a fresh controller taking over at sample K of a
+    # flight (mavdob-sim's noise seed), the vehicle 0.02 m from the set point at 0.01 m/s and rolled
+    # 4.9 deg, pitched -4.5 deg by the first controller's start-up transient: for every K in
+    # 402-421 the fresh core was 0.5-1.1 m off 1.5 s later (in process), and over the link every
+    # third K there was 1 m off within 1.0-1.7 s.  With this rule (braked level first where tilted),
+    # 0.08 m at most for the K sampled from 230 to 1000 (tests/test_failsafe.py).  A realistic vehicle hovering past its start-up tilts up to
+    # about 2 deg: 0.05 rad (2.9 deg).
+    takeover_tilt_rad: float = 0.05
 
     def __post_init__(self):
         for name in ("state_timeout_s", "recover_s", "attitude_bandwidth_rad_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"FailsafeParams.{name} must be > 0")
-        for name in ("hold_s", "takeover_offset_m", "takeover_speed_m_s"):
+        for name in ("hold_s", "takeover_offset_m", "takeover_speed_m_s", "takeover_tilt_rad"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"FailsafeParams.{name} must be >= 0")
 

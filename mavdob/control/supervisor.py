@@ -20,7 +20,8 @@ serves lockstep and real time).
     0.5-1.2 nominal hover thrusts and divided by cos(roll) cos(pitch);
   * recovery: with a fresh state again the failsafe brakes the vehicle to a stop on the measured
     velocity (2 /s, tilting at most 0.2 rad, vertical speed target 0).  Once the state has been
-    fresh, and the speed below recover_speed_m_s (0.1 m/s), for recover_s (0.05 s) on end, the
+    fresh, the speed below recover_speed_m_s (0.1 m/s) and the tilt below takeover_tilt_rad
+    (0.05 rad), for recover_s (0.05 s) on end, the
     core is rebuilt (fresh filters and observers, as at start-up) and flies again.  It starts with
     its set point where the vehicle is, and the set point then moves back to the scenario's at
     return_speed_m_s (0.05 m/s).  The core is never handed a large position or velocity error.
@@ -30,13 +31,17 @@ serves lockstep and real time).
     core just resumes, with its state and set point from before the gap;
   * taking over: the first fresh state of a session (a controller started, or restarted mid-flight,
     while the vehicle flies) is flown by a fresh core at the scenario's set point only when it is
-    within takeover_offset_m (0.1 m) of it (or anywhere, when the reference is a path that starts
-    where the vehicle is: a take-off) and no faster than takeover_speed_m_s (0.1 m/s).  Otherwise
-    the session starts in the failsafe's brake-and-recapture path above, for the reason just given.
+    within takeover_offset_m (0.1 m) of it and tilted no more than takeover_tilt_rad (0.05 rad)
+    (or anywhere, when the reference is a path that starts where the vehicle is: a take-off), and
+    no faster than takeover_speed_m_s (0.1 m/s).  Otherwise the session starts in the failsafe's
+    brake-and-recapture path above, for the reason just given: a fresh core's observers start
+    knowing no disturbance, and one handed a vehicle the old controller held tilted against it
+    lost it (FailsafeParams.takeover_tilt_rad).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -71,6 +76,12 @@ class Decision:
     detail: str = ""
     omega_rad_s: np.ndarray | None = None
     setpoint_m: np.ndarray | None = None
+
+
+def tilt_rad(state: StateEstimate) -> float:
+    """The angle between the body's z axis and the vertical (rad): acos(cos phi cos theta), eq. (9)."""
+    phi, theta = float(state.euler_rad[0]), float(state.euler_rad[1])
+    return math.acos(min(max(math.cos(phi) * math.cos(theta), -1.0), 1.0))
 
 
 class Supervisor:
@@ -138,8 +149,12 @@ class Supervisor:
         """Whether a fresh core at the set point may fly from this state (module docstring, "taking over")."""
         offset = float(np.linalg.norm(np.asarray(state.pos_world_m, dtype=float) - self.setpoint_m))
         speed = float(np.linalg.norm(state.vel_world_m_s))
-        near = self.path_from_vehicle or offset <= self.params.takeover_offset_m
+        near = self.path_from_vehicle or (offset <= self.params.takeover_offset_m and self.level(state))
         return near and speed <= self.params.takeover_speed_m_s
+
+    def level(self, state: StateEstimate) -> bool:
+        """Whether the vehicle is within takeover_tilt_rad of level (taking over, and recovering)."""
+        return tilt_rad(state) <= self.params.takeover_tilt_rad
 
     def _next_mode(self, t: int, fresh: bool, age_us: int | None, state: StateEstimate | None) -> Decision:
         fs, mode = self.params, self.mode
@@ -149,10 +164,11 @@ class Supervisor:
                 offset = np.asarray(state.pos_world_m, dtype=float) - self.setpoint_m
                 return Decision(MODE_FAILSAFE, RECAPTURE,
                                 f"first state {float(np.linalg.norm(offset)):.2f} m from the set point, moving at "
-                                f"{float(np.linalg.norm(state.vel_world_m_s)):.2f} m/s")
+                                f"{float(np.linalg.norm(state.vel_world_m_s)):.2f} m/s, tilted "
+                                f"{math.degrees(tilt_rad(state)):.1f} deg")
             if mode == MODE_FAILSAFE:
-                # hand back once the state has been fresh, and the vehicle slow, for recover_s on end
-                if float(np.linalg.norm(state.vel_world_m_s)) > fs.recover_speed_m_s:
+                # hand back once the state has been fresh, and the vehicle slow and level, for recover_s on end
+                if float(np.linalg.norm(state.vel_world_m_s)) > fs.recover_speed_m_s or not self.level(state):
                     self.fresh_since_usec = None
                     return Decision(MODE_FAILSAFE)
                 if self.fresh_since_usec is None:
