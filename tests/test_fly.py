@@ -64,6 +64,7 @@ def test_fly_with_a_signing_key_signs_every_message_both_ways(tmp_path):
            str(key_file), "--out", str(tmp_path / "fly"), "--json", str(tmp_path / "fly.json"), "--no-plots"]
     done = subprocess.run(cmd, check=True, timeout=300, capture_output=True, text=True)
     assert "(lockstep, signed, the simulator's count)" in done.stderr
+    assert "CPU wake-up latency: " in done.stderr  # --cpu-wakeup fast, the default: held or said why not
     assert json.loads((tmp_path / "fly.json").read_text())["observers"]["proposed"]["status"] == "ok"
     for side, sent in (("sim", {"HIL_SENSOR", "ATTITUDE", "LOCAL_POSITION_NED"}), ("ctl", {"HIL_ACTUATOR_CONTROLS"})):
         checker = mavlink2.MAVLink(None)

@@ -28,6 +28,13 @@ from pathlib import Path
 from benchlib import make_workdir, parse_affinity, parse_rates, run_footer, run_header
 
 
+def parse_wakeup(text: str) -> list[str]:
+    modes = [m.strip() for m in text.split(",") if m.strip()]
+    if not modes or any(m not in ("as-is", "fast") for m in modes):
+        raise argparse.ArgumentTypeError("--cpu-wakeup: comma-separated as-is, fast")
+    return modes
+
+
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ["--peer"]:
@@ -52,6 +59,10 @@ def main(argv=None) -> int:
                     help="comma-separated subset of none (the scheduler's choice, as shipped), same (every process on "
                          "one CPU), split (simulator side on one CPU, controller side on another); each is run in turn "
                          "(default: none)")
+    ap.add_argument("--cpu-wakeup", type=parse_wakeup, default=["as-is"],
+                    help="comma-separated subset of as-is (the machine's idle states as they are) and fast (a Linux PM "
+                         "QoS request of 0 us held for the whole part, floors included, as mavdob fly holds it: "
+                         "mavdob.link.wakeup); --lockstep runs once per mode (default: as-is)")
     ap.add_argument("--profile", action="store_true",
                     help="--lockstep: one more two-process run with both processes under cProfile; top functions of each")
     ap.add_argument("--unsigned", dest="signing", action="store_false",
@@ -79,11 +90,27 @@ def main(argv=None) -> int:
     body = []
     if a.lockstep:
         from bench_lockstep import part_lockstep, report_lockstep
+        from mavdob.link.wakeup import CpuLatencyRequest
 
-        res["lockstep"] = part_lockstep(a, workdir)
-        text = report_lockstep(res["lockstep"])
-        print("\n".join(text) + "\n", flush=True)
-        body += text + [""]
+        for mode in a.cpu_wakeup:
+            key = "lockstep" if mode == a.cpu_wakeup[0] else f"lockstep_{mode}"
+            request = CpuLatencyRequest(0) if mode == "fast" else None
+            if request is not None:
+                request.__enter__()
+                if not request.granted:
+                    print(f"--cpu-wakeup fast: {request.reason}; skipped", flush=True)
+                    continue
+            try:
+                res[key] = part_lockstep(a, workdir)
+            finally:
+                if request is not None:
+                    request.__exit__(None, None, None)
+            res[key]["cpu_wakeup"] = mode
+            text = [f"--- CPU wake-up: {mode}" + (" (PM QoS request of 0 us held: floors and flights alike)"
+                                                   if mode == "fast" else " (the machine's idle states as they are)")]
+            text += report_lockstep(res[key])
+            print("\n".join(text) + "\n", flush=True)
+            body += text + [""]
     if a.realtime:
         from bench_realtime import part_realtime, report_realtime
 

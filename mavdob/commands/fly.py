@@ -41,6 +41,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "HIL_STATE_QUATERNION, as PX4's simulators (mavdob-sim --profile; default: default)")
     p.add_argument("--state-source", choices=("auto", "attitude", "hil-state", "estimate"), default="auto",
                    help="where the controller takes its state from (mavdob controller --state-source; default: auto)")
+    p.add_argument("--cpu-wakeup", choices=("fast", "as-is"), default="fast",
+                   help="fast: hold a Linux PM QoS request (/dev/cpu_dma_latency = 0 us) during the flights, so that "
+                        "idle CPUs answer lockstep's wake-ups at once (root only; refused quietly otherwise, and said "
+                        "so); as-is: leave the machine's idle states alone (default: fast)")
     p.add_argument("--signing-key", type=Path, metavar="FILE",
                    help="both processes sign every message with this key and accept only messages signed with "
                         "it (their --signing-key: 32 raw bytes, 64 hex digits or a passphrase)")
@@ -49,8 +53,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args) -> int:
     from mavdob.commands.table2 import write_plots
     from mavdob.studies.experiment import format_table2, summarize, table2
-    from mavdob.studies.fly import fly_one, run_from_records
-
     scenario = scenario_from_args(args.scenario, args.duration, "mavdob fly")
     if scenario is None:
         return 2
@@ -65,18 +67,14 @@ def run(args) -> int:
             return 2
         link_args = ["--signing-key", str(args.signing_key)]
     args.out.mkdir(parents=True, exist_ok=True)
-    results = {}
-    for observer in args.observers:
-        print(f"flying '{scenario.name}' with observer '{observer}' ...", file=sys.stderr)
-        paths = fly_one(args.scenario, scenario, observer, args.out, scenario.duration_s,
-                        sim_args=["--profile", args.profile, *link_args],
-                        ctl_args=["--state-source", args.state_source, *link_args])
-        sim_summary = json.loads(paths["sim.json"].read_text())
-        print(link_line(sim_summary, signed=bool(link_args)), file=sys.stderr)
-        diverged_at = None
-        if sim_summary.get("status") == "diverged":
-            diverged_at = sim_summary["steps"] * sim_summary["dt_us"] / 1e6
-        results[observer] = run_from_records(scenario, observer, paths["sim.npz"], paths["ctl.npz"], diverged_at)
+    from contextlib import nullcontext
+
+    from mavdob.link.wakeup import CpuLatencyRequest
+
+    with CpuLatencyRequest(0) if args.cpu_wakeup == "fast" else nullcontext() as wakeup:
+        if wakeup is not None:
+            print(wakeup.describe(), file=sys.stderr)
+        results = fly_all(args, scenario, link_args)
     summaries = {obs: summarize(r, scenario.settle_time_s) for obs, r in results.items()}
     table = {"scenario": scenario.name, "settle_time_s": scenario.settle_time_s, "observers": summaries}
     print(format_table2(table))
@@ -90,6 +88,25 @@ def run(args) -> int:
     if not args.no_plots:
         write_plots(scenario, results, args.out / "figures")
     return 0
+
+
+def fly_all(args, scenario, link_args: list[str]) -> dict:
+    """Each observer's two-process flight, one after the other -> {observer: RunResult}."""
+    from mavdob.studies.fly import fly_one, run_from_records
+
+    results = {}
+    for observer in args.observers:
+        print(f"flying '{scenario.name}' with observer '{observer}' ...", file=sys.stderr)
+        paths = fly_one(args.scenario, scenario, observer, args.out, scenario.duration_s,
+                        sim_args=["--profile", args.profile, *link_args],
+                        ctl_args=["--state-source", args.state_source, *link_args])
+        sim_summary = json.loads(paths["sim.json"].read_text())
+        print(link_line(sim_summary, signed=bool(link_args)), file=sys.stderr)
+        diverged_at = None
+        if sim_summary.get("status") == "diverged":
+            diverged_at = sim_summary["steps"] * sim_summary["dt_us"] / 1e6
+        results[observer] = run_from_records(scenario, observer, paths["sim.npz"], paths["ctl.npz"], diverged_at)
+    return results
 
 
 def link_line(sim_summary: dict, signed: bool) -> str:
