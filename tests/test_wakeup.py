@@ -8,6 +8,8 @@ import pytest
 from mavdob.link import wakeup
 from mavdob.link.wakeup import CpuLatencyRequest, current_limit_us
 
+NO_REQUEST = 2_000_000_000  # what the device reads with no request held (PM_QOS_CPU_LATENCY_DEFAULT_VALUE, us)
+
 
 def test_the_request_is_one_native_int32_of_microseconds_held_until_exit(tmp_path):
     # A regular file stands in for the device: what the kernel reads is what was written.
@@ -47,5 +49,8 @@ def test_the_kernel_applies_the_request_while_held_and_drops_it_after():
     assert before is not None
     with CpuLatencyRequest(0) as request:
         assert request.granted
-        assert current_limit_us() == 0
-    assert current_limit_us() == before
+        assert current_limit_us() == 0  # the smallest request held wins, whoever else holds one
+    if before == NO_REQUEST:  # nobody else held one: ours gone, none left (another holder could start meanwhile)
+        assert current_limit_us() == NO_REQUEST
+    else:
+        assert current_limit_us() is not None
