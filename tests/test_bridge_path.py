@@ -27,7 +27,7 @@ from mavdob.link.connection import link_setup, open_link
 from mavdob.link.guard import SIMULATOR, AllowList
 from mavdob.link.signing import CONTROLLER_LINK_ID, SIMULATOR_LINK_ID, wall_ticks
 from sim_bridge.bridge import BridgeOptions, SimBridge
-from tests.test_guard import WAIT_S, pack, packer, parse_all, parser
+from tests.link_harness import WAIT_S, pack, packer, parse_all, parser
 
 SEED = 3
 STEPS = 120

@@ -2,7 +2,7 @@
 one datagram, pymavlink's own parser reads every frame of it, and the guard checks each frame on
 its own: a bad frame is counted and dropped, the good frames beside it are kept.
 
-Real sockets and real pymavlink frames, as in tests/test_guard.py (whose harnesses these use).
+Real sockets and real pymavlink frames, as in tests/test_guard.py (the harnesses of tests/link_harness.py).
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from pymavlink.dialects.v20 import common
 
 from mavdob.link import guard as G
 from mavdob.link.guard import CONTROLLER, AllowList, InboundGuard
-from test_guard import WAIT_S, ControllerHarness, SimHarness, pack, packer, parse_all, parser
+from link_harness import WAIT_S, ControllerHarness, SimHarness, pack, packer, parse_all, parser
 
 KEY = b"d" * 32
 SAMPLE_TYPES = ["ATTITUDE", "LOCAL_POSITION_NED", "HIL_SENSOR"]
@@ -159,7 +159,7 @@ def test_mavdob_sim_sends_a_sample_per_datagram_or_one_frame_each_on_request(tmp
 
     from mavdob.link import codec
     from mavdob.config import load_scenario
-    from test_guard import spawn
+    from link_harness import spawn
 
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", 0))

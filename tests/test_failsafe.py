@@ -24,7 +24,7 @@ from mavdob.link import codec
 from mavdob.link.node import FailsafeParams, MODE_FAILSAFE, MODE_HOLD, MODE_NORMAL, MODE_STARTUP
 from pymavlink.dialects.v20 import common
 from sim_bridge.bridge import MSG_HIL_STATE_QUATERNION, SimBridge
-from test_guard import (ControllerHarness, Relay, SimHarness, free_udp_port, pack, parse_all, parser, spawn, spawn_ready,
+from link_harness import (ControllerHarness, Relay, SimHarness, free_udp_port, pack, parse_all, parser, spawn, spawn_ready,
                         stop, wait_until)
 
 BLACKOUT_MS = (1000, 2200)  # ATTITUDE and LOCAL_POSITION_NED stamped in [1.0, 2.2) s of sim time are lost
@@ -531,7 +531,7 @@ def test_each_process_loads_every_kernel_it_calls_before_it_is_ready():
     import subprocess
     import sys
 
-    from test_guard import REPO
+    from link_harness import REPO
 
     got = {}
     for which in ("controller", "simulator"):

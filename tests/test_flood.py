@@ -12,7 +12,7 @@ import sys
 import numpy as np
 
 from mavdob.link import guard as G
-from test_guard import REPO, ControllerHarness, SimHarness
+from link_harness import REPO, ControllerHarness, SimHarness
 
 
 def test_a_short_flood_is_dropped_unread_and_its_cost_counted():

@@ -24,7 +24,7 @@ from mavdob.link.guard import CONTROLLER, AllowList
 from mavdob.link.node import ControllerNode
 from mavdob.link.signing import CONTROLLER_LINK_ID, SIMULATOR_LINK_ID
 from sim_bridge.simulator import Simulator
-from test_guard import free_udp_port, pack, packer, parse_all, parser
+from link_harness import free_udp_port, pack, packer, parse_all, parser
 
 KEY = bytes(range(1, 33))
 SAMPLES = 40

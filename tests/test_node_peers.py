@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from test_guard import REPO, ControllerHarness, free_udp_port, pack, packer, spawn, spawn_ready, stop, wait_until
+from link_harness import REPO, ControllerHarness, free_udp_port, pack, packer, spawn, spawn_ready, stop, wait_until
 
 from mavdob.link.identity import AllowList, FirstSender, parse_allow, peer_allow
 from mavdob.config import load_scenario

@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 import pytest
-from test_guard import REPO, Relay, free_udp_port, pack, packer, parse_all, parser, spawn, spawn_ready, stop
+from link_harness import REPO, Relay, free_udp_port, pack, packer, parse_all, parser, spawn, spawn_ready, stop
 
 from mavdob.config import ConfigError, load_scenario
 from mavdob.control.position_gate import PositionGate

@@ -14,7 +14,7 @@ import pytest
 
 from mavdob.link import guard as G
 from mavdob.link import signing
-from test_guard import (ControllerHarness, Relay, SimHarness, free_udp_port, pack, packer, parse_all, parser, spawn,
+from link_harness import (ControllerHarness, Relay, SimHarness, free_udp_port, pack, packer, parse_all, parser, spawn,
                         spawn_ready, stop, wait_until)
 
 KEY = bytes(range(32))

@@ -15,7 +15,7 @@ import sys
 import pytest
 
 from mavdob.link.connection import PortInUse, open_link
-from test_guard import free_udp_port, spawn, spawn_ready, stop
+from link_harness import free_udp_port, spawn, spawn_ready, stop
 
 OPTION_SETS = {
     "SO_REUSEADDR": [socket.SO_REUSEADDR],
