@@ -51,8 +51,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
+    from contextlib import nullcontext
+
     from mavdob.commands.table2 import write_plots
+    from mavdob.link.wakeup import CpuLatencyRequest
     from mavdob.studies.experiment import format_table2, summarize, table2
+
     scenario = scenario_from_args(args.scenario, args.duration, "mavdob fly")
     if scenario is None:
         return 2
@@ -67,10 +71,7 @@ def run(args) -> int:
             return 2
         link_args = ["--signing-key", str(args.signing_key)]
     args.out.mkdir(parents=True, exist_ok=True)
-    from contextlib import nullcontext
-
-    from mavdob.link.wakeup import CpuLatencyRequest
-
+    # Lockstep wakes a sleeping process at every message: keep idle CPUs from halting meanwhile
     with CpuLatencyRequest(0) if args.cpu_wakeup == "fast" else nullcontext() as wakeup:
         if wakeup is not None:
             print(wakeup.describe(), file=sys.stderr)
