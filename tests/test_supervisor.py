@@ -222,3 +222,27 @@ def test_a_tilted_first_state_brakes_first_and_the_hand_over_waits_for_level():
     over = np.array([fs.takeover_tilt_rad * 1.01, 0.0, 0.0])
     assert supervisor().step(0, *AT_REST, at(euler=over), 0).event == sv.RECAPTURE
     assert supervisor().step(0, *AT_REST, at(euler=just_level), 0).mode == MODE_NORMAL
+
+
+def test_the_hand_over_waits_for_level_only_so_long_a_vehicle_in_a_steady_wind_is_handed_back():
+    """A vehicle that must stay tilted to stay put (a steady wind) is slow but never level: after
+    recover_level_wait_s of slow flight the recovery no longer waits for level, and hands over
+    recover_s later; any fast sample restarts that clock."""
+    fs = FailsafeParams()
+    s = supervisor()
+    leaning = np.radians([6.0, 0.0, 0.0])  # past takeover_tilt_rad (2.9 deg), held against the wind
+    assert s.step(0, *AT_REST, at(euler=leaning), 0).event == sv.RECAPTURE
+    wait = round(fs.recover_level_wait_s * 1e6 / DT_US)
+    recover = round(fs.recover_s * 1e6 / DT_US)
+    # one fast sample half-way: the wait starts again from the next slow one
+    k_fast = wait // 2
+    fast = at(vel=np.array([0.0, 2 * fs.recover_speed_m_s, 0.0]), euler=leaning)
+    modes = {}
+    for k in range(1, k_fast + wait + recover + 3):
+        state = fast if k == k_fast else at(euler=leaning)
+        modes[k] = s.step(k * DT_US, *AT_REST, state, 0)
+        if modes[k].mode == MODE_NORMAL:
+            break
+    handed = [k for k, d in modes.items() if d.mode == MODE_NORMAL]
+    assert handed and handed[0] == k_fast + 1 + wait + recover, (handed[:1], k_fast + 1 + wait + recover)
+    assert modes[handed[0]].event == sv.RECOVERED

@@ -80,12 +80,17 @@ class FailsafeParams:
     # 0.08 m at most for the K sampled from 230 to 1000 (tests/test_failsafe.py).  A realistic vehicle hovering past its start-up tilts up to
     # about 2 deg: 0.05 rad (2.9 deg).
     takeover_tilt_rad: float = 0.05
+    # The recovery waits for level at most this long once the vehicle is slow: a vehicle that must
+    # tilt to stay put (a steady wind or gust, a drifting disturbance's mean) would otherwise never
+    # be handed back.  The braked realistic vehicle of the case above is level 0.7-0.9 s after the
+    # recapture starts, so 1 s keeps that fix and bounds the wait (tests/test_supervisor.py).
+    recover_level_wait_s: float = 1.0
 
     def __post_init__(self):
         for name in ("state_timeout_s", "recover_s", "attitude_bandwidth_rad_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"FailsafeParams.{name} must be > 0")
-        for name in ("hold_s", "takeover_offset_m", "takeover_speed_m_s", "takeover_tilt_rad"):
+        for name in ("hold_s", "takeover_offset_m", "takeover_speed_m_s", "takeover_tilt_rad", "recover_level_wait_s"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"FailsafeParams.{name} must be >= 0")
 

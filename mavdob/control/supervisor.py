@@ -21,7 +21,8 @@ serves lockstep and real time).
   * recovery: with a fresh state again the failsafe brakes the vehicle to a stop on the measured
     velocity (2 /s, tilting at most 0.2 rad, vertical speed target 0).  Once the state has been
     fresh, the speed below recover_speed_m_s (0.1 m/s) and the tilt below takeover_tilt_rad
-    (0.05 rad), for recover_s (0.05 s) on end, the
+    (0.05 rad; waited for at most recover_level_wait_s, 1 s, of slow flight, since a vehicle in a
+    steady wind must tilt), for recover_s (0.05 s) on end, the
     core is rebuilt (fresh filters and observers, as at start-up) and flies again.  It starts with
     its set point where the vehicle is, and the set point then moves back to the scenario's at
     return_speed_m_s (0.05 m/s).  The core is never handed a large position or velocity error.
@@ -104,6 +105,7 @@ class Supervisor:
         self.mode = MODE_STARTUP
         self.session_first_usec: int | None = None
         self.fresh_since_usec: int | None = None
+        self.slow_since_usec: int | None = None  # failsafe, fresh state: slow since (the level wait's clock)
         self.core_has_flown = False  # whether this session has had a mode "normal" yet (see "taking over")
         self.reckoning.reset()
         self.law.reset()
@@ -167,20 +169,26 @@ class Supervisor:
                                 f"{float(np.linalg.norm(state.vel_world_m_s)):.2f} m/s, tilted "
                                 f"{math.degrees(tilt_rad(state)):.1f} deg")
             if mode == MODE_FAILSAFE:
-                # hand back once the state has been fresh, and the vehicle slow and level, for recover_s on end
-                if float(np.linalg.norm(state.vel_world_m_s)) > fs.recover_speed_m_s or not self.level(state):
+                # hand back once the state has been fresh, and the vehicle slow and level, for recover_s on end;
+                # level is waited for at most recover_level_wait_s of slow flight (a vehicle in a steady wind tilts)
+                if float(np.linalg.norm(state.vel_world_m_s)) > fs.recover_speed_m_s:
+                    self.fresh_since_usec = self.slow_since_usec = None
+                    return Decision(MODE_FAILSAFE)
+                if self.slow_since_usec is None:
+                    self.slow_since_usec = t
+                if not self.level(state) and t - self.slow_since_usec < fs.recover_level_wait_s * 1e6:
                     self.fresh_since_usec = None
                     return Decision(MODE_FAILSAFE)
                 if self.fresh_since_usec is None:
                     self.fresh_since_usec = t
                 if t - self.fresh_since_usec < fs.recover_s * 1e6:
                     return Decision(MODE_FAILSAFE)
-                self.fresh_since_usec = None
+                self.fresh_since_usec = self.slow_since_usec = None
                 return Decision(MODE_NORMAL, RECOVERED,
                                 f"fresh state and below {fs.recover_speed_m_s:g} m/s for {fs.recover_s:g} s",
                                 setpoint_m=np.array(state.pos_world_m, dtype=float))
             return Decision(MODE_NORMAL, HOLD_OVER if mode == MODE_HOLD else None)
-        self.fresh_since_usec = None
+        self.fresh_since_usec = self.slow_since_usec = None
         if age_us is None:  # no state in this session yet
             waited_us = t - self.session_first_usec
             if waited_us <= stale_after_us and mode != MODE_FAILSAFE:
