@@ -43,12 +43,17 @@ def flip_yz_floats(v) -> list[float]:
     return [x, -y, -z]
 
 
+def _flip_yaw(psi_rad: float) -> float:
+    """Yaw of FLU in NWU <-> of FRD in NED: wrap_pi(-psi), in [-pi, pi).  wrap_pi's formula on a
+    Python float: the compiled wrap_pi costs more to call than to compute (this runs for every
+    message that carries angles, both ways)."""
+    return (math.pi - psi_rad) % _TWO_PI - math.pi
+
+
 def euler_nwu_to_ned_floats(euler_rad) -> tuple[float, float, float]:
     """``euler_nwu_to_ned`` as Python floats (phi, theta, psi), rad: for the fields of a message."""
     phi, theta, psi = _floats3(euler_rad)
-    # wrap_pi's formula on a Python float: the compiled wrap_pi costs more to call than to compute
-    # (this runs for every message that carries angles, both ways)
-    return phi, -theta, (math.pi - psi) % _TWO_PI - math.pi
+    return phi, -theta, _flip_yaw(psi)
 
 
 def euler_nwu_to_ned(euler_rad) -> np.ndarray:
@@ -71,7 +76,7 @@ def ned_state_to_nwu(roll: float, pitch: float, yaw: float, p: float, q: float, 
     """ATTITUDE + LOCAL_POSITION_NED's four vectors (Euler angles of FRD in NED, FRD rates, NED
     position, NED velocity) in the paper's frames, in one array operation: slices [0:3]
     (euler_ned_to_nwu), [3:6], [6:9], [9:12] (flip_yz), the same numbers as those calls give."""
-    return np.array((roll, -pitch, (math.pi - yaw) % _TWO_PI - math.pi, p, -q, -r, x, -y, -z, vx, -vy, -vz))
+    return np.array((roll, -pitch, _flip_yaw(yaw), p, -q, -r, x, -y, -z, vx, -vy, -vz))
 
 
 @jit
