@@ -89,22 +89,18 @@ def main(argv=None) -> int:
     print("\n".join(head), flush=True)
     body = []
     if a.lockstep:
+        from contextlib import nullcontext
+
         from bench_lockstep import part_lockstep, report_lockstep
         from mavdob.link.wakeup import CpuLatencyRequest
 
         for mode in a.cpu_wakeup:
             key = "lockstep" if mode == a.cpu_wakeup[0] else f"lockstep_{mode}"
-            request = CpuLatencyRequest(0) if mode == "fast" else None
-            if request is not None:
-                request.__enter__()
-                if not request.granted:
+            with CpuLatencyRequest(0) if mode == "fast" else nullcontext() as request:
+                if request is not None and not request.granted:
                     print(f"--cpu-wakeup fast: {request.reason}; skipped", flush=True)
                     continue
-            try:
                 res[key] = part_lockstep(a, workdir)
-            finally:
-                if request is not None:
-                    request.__exit__(None, None, None)
             res[key]["cpu_wakeup"] = mode
             text = [f"--- CPU wake-up: {mode}" + (" (PM QoS request of 0 us held: floors and flights alike)"
                                                    if mode == "fast" else " (the machine's idle states as they are)")]
