@@ -130,8 +130,13 @@ def preload(kernel, *args) -> None:
     numba: about 0.2 s together, which a real-time loop must not pay at its first samples (the
     MAVLink simulator's clock runs on while the controller waits).  Nothing to do without numba,
     or inside ``without_preload``."""
-    if _PRELOAD[-1] and is_compiled(kernel):
+    if preloading(kernel):
         kernel(*args)
+
+
+def preloading(kernel) -> bool:
+    """True when ``preload(kernel, ...)`` would call it: build its throwaway arguments only then."""
+    return _PRELOAD[-1] and is_compiled(kernel)
 
 
 @contextlib.contextmanager

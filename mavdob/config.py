@@ -8,6 +8,7 @@ and what was expected.  Built-in scenarios live in ``mavdob/scenarios/*.toml``.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import tomllib
 import typing
@@ -109,10 +110,16 @@ def _convert(value, typ, key: str, where: str, limits: dict):
     return value
 
 
+@functools.lru_cache(maxsize=None)
+def _fields(cls) -> tuple[dict, dict]:
+    """(type hints, fields by name) of a dataclass: the same for every scenario, and resolving the
+    hints (strings under ``from __future__ import annotations``) took most of a scenario's 10 ms."""
+    return typing.get_type_hints(cls), {f.name: f for f in dataclasses.fields(cls)}
+
+
 def _build(cls, table: dict, prefix: str, where: str, base=None):
     """Build dataclass ``cls`` from ``table``, starting from ``base`` (or the defaults)."""
-    hints = typing.get_type_hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls)}
+    hints, fields = _fields(cls)
     base = base if base is not None else cls()
     changes = {}
     for key, value in table.items():

@@ -138,6 +138,10 @@ def euler_from_quaternion(q) -> np.ndarray:
     return np.array([phi, theta, psi])
 
 
-# The link decodes and encodes angles with these at every message: loaded at import (see preload).
-preload(wrap_pi, 0.0)
-preload(rotation_zyx, 0.0, 0.0, 0.0)
+def preload_kernels() -> None:
+    """Load ``wrap_pi`` and ``rotation_zyx`` now (see _jit.preload): the link decodes and encodes
+    angles with them at every message, so the controller's and the simulator's loaders call this
+    before they are ready.  Not at import: the compiled loop of ``mavdob table2`` and ``mavdob
+    sweep`` has them inlined and never calls them from Python (they cost it 0.1 s to load)."""
+    preload(wrap_pi, 0.0)
+    preload(rotation_zyx, 0.0, 0.0, 0.0)

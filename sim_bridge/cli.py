@@ -138,16 +138,19 @@ def load_simulator_kernels(scenario) -> float:
     """Load (or, on a fresh install, compile) the simulator's kernels now; returns the seconds taken.
 
     A throwaway ``Simulator`` preloads the ones it calls (``simulator.sample`` and ``advance``,
-    ``disturbances.periodic``); importing ``mavdob.frames`` loads the codec's (``rotation_zyx``,
+    ``disturbances.periodic``); ``frames.preload_kernels`` the codec's (``rotation_zyx``,
     ``wrap_pi``).  Its own generator: the flight's noise draws are untouched."""
     import time
 
     import numpy as np
 
     start = time.perf_counter()
+    from mavdob.frames import preload_kernels
+
     from .simulator import Simulator
 
     Simulator(scenario, np.random.default_rng(0))
+    preload_kernels()
     return time.perf_counter() - start
 
 

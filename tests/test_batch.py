@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from mavdob.config import load_scenario
-from mavdob.studies import batch
+from mavdob.studies import batch, experiment
 from mavdob.studies.experiment import error_metrics, run_compiled, run_inprocess, table2
 
 SERIES = ("t_s", "error", "position_m", "euler_rad", "euler_d_rad", "disturbance", "estimate", "omega_rad_s",
@@ -76,6 +76,21 @@ def test_table2_flies_the_compiled_loop_with_the_python_loops_numbers():
     fast, _ = table2(sc, ["conventional", "proposed"])
     slow, _ = table2(sc, ["conventional", "proposed"], runner=run_inprocess)
     assert fast == slow
+
+
+@pytest.mark.parametrize("name", ["paper", "delay"])
+def test_table2_draws_the_noise_once_and_it_is_each_flights_own(name):
+    """experiment.table2 gives every flight of a seed (each observer, with and without the disturbance)
+    one draw of the sensor noise: the same normals each Vehicle draws for itself, with a [link_delay]
+    too (its delays come from a child Generator), so the table is the one each flight drawing its own gives."""
+    sc = short(name, 0.3)
+    quiet = experiment.without_disturbance(sc)
+    for scenario, obs in ((sc, "proposed"), (quiet, "proposed"), (sc, "none")):
+        own = batch.Vehicle(scenario, obs, np.random.default_rng(sc.seed))
+        assert np.array_equal(own.noise, experiment.shared_noise(sc))
+    shared, _ = table2(sc, ["none", "proposed"], estimate_noise=True)
+    each, _ = table2(sc, ["none", "proposed"], runner=lambda s, o: run_compiled(s, o), estimate_noise=True)
+    assert shared == each and "noise_x_m_s2" in shared["observers"]["proposed"]
 
 
 def vehicles(sc, observers):

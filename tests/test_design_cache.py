@@ -82,3 +82,49 @@ def test_a_sweep_over_an_observer_key_does_not_fill_the_disk(cache_dir, monkeypa
         cutoff = dataclasses.replace(spec.conventional_cutoff, phi=10.0 + i)
         filters_of("conventional", dataclasses.replace(spec, conventional_cutoff=cutoff))
     assert 3 <= len(list(cache_dir.glob("design-*.npz"))) <= 6
+
+
+def test_cont2discrete_is_scipys_read_back(cache_dir, monkeypatch):
+    """The set-up's discretisations (command filter, reference, yaw-rate prefilter) are read from disk
+    on a later run, equal to scipy.signal.cont2discrete bit for bit, without calling it."""
+    from scipy import signal
+
+    design_cache._DISCRETISED.clear()
+    w = 40.0
+    system = (np.array([[0.0, 1.0], [-w * w, -2.0 * w]]), np.array([[0.0], [w * w]]), np.eye(2), np.zeros((2, 1)))
+    want = {m: signal.cont2discrete(system, 1e-3, method=m) for m in ("zoh", "bilinear")}
+    for method in want:
+        got = design_cache.cont2discrete(system, 1e-3, method=method)
+        assert all(np.array_equal(a, b) for a, b in zip(want[method][:4], got[:4])) and got[4] == 1e-3
+        got[0][0, 0] = 99.0  # a caller's copy: the next caller gets scipy's arrays
+        assert np.array_equal(design_cache.cont2discrete(system, 1e-3, method=method)[0], want[method][0])
+    assert len(list(cache_dir.glob("design-*.npz"))) == 2
+    design_cache._DISCRETISED.clear()  # a new process: nothing in memory, the files are there
+
+    def not_again(*args, **kwargs):
+        raise AssertionError("discretised again instead of read from disk")
+
+    monkeypatch.setattr(signal, "cont2discrete", not_again)
+    for method in want:
+        again = design_cache.cont2discrete(system, 1e-3, method=method)
+        assert all(np.array_equal(a, b) for a, b in zip(want[method][:4], again[:4]))
+    with pytest.raises(AssertionError, match="discretised again"):  # another period: another design
+        design_cache.cont2discrete(system, 2e-3, method="zoh")
+    design_cache._DISCRETISED.clear()
+
+
+def test_a_warm_table2_imports_no_scipy_signal(tmp_path):
+    """`mavdob table2` with its designs on disk (a second run) never imports scipy.signal or
+    scipy.optimize (1 s of its 2 s): every design and discretisation is read back."""
+    import subprocess
+    import sys
+
+    from link_harness import REPO
+
+    code = ("import sys, contextlib, io\nfrom mavdob.commands.cli import main\n"
+            "with contextlib.redirect_stdout(io.StringIO()):\n"
+            "    main(['table2', '--duration', '0.05', '--observers', 'none,proposed,periodic,adaptive,internal-model'])\n"
+            "print(sorted(m for m in sys.modules if m.startswith(('scipy.signal', 'scipy.optimize'))))")
+    runs = [subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, check=True).stdout
+            for _ in range(2)]
+    assert runs[1].strip() == "[]", runs[1]

@@ -57,6 +57,26 @@ TARGET_VEHICLE_STEPS_S = 1_000_000
 TARGET_RSS_BYTES = 1 << 30
 IMPORTS_OF_TABLE2 = ("import mavdob.commands.cli, mavdob.commands.common, mavdob.commands.table2, "
                      "mavdob.studies.experiment")
+# The modules `mavdob table2` has loaded when it ends (numpy, scipy, numba, ours, and the parts of numba
+# that it imports at its first kernel call), in the order they were first imported: the baseline
+# imports exactly these, so that "beyond the imports" is what the run itself costs.
+MODULES_OF_TABLE2 = """
+import contextlib, io, json, sys
+from mavdob.commands.cli import main
+with contextlib.redirect_stdout(io.StringIO()):
+    main(["table2", "--observers", "proposed"])
+print(json.dumps(list(sys.modules)))
+"""
+IMPORT_MODULES = """
+import importlib, sys
+failed = 0
+for name in open(sys.argv[1]).read().split():
+    try:
+        importlib.import_module(name)
+    except ImportError:
+        failed += 1
+sys.exit(3 if failed else 0)
+"""
 INSIDE_TABLE2 = """
 import json, time
 clock = time.process_time  # CPU time: the wall clock also counts the other sessions' turns
@@ -67,8 +87,10 @@ from mavdob.studies import batch, experiment
 t1 = clock()
 sc = load_scenario("paper")
 quiet_sc = experiment.without_disturbance(sc)
-v = batch.Vehicle(sc, "proposed", np.random.default_rng(sc.seed))
-q = batch.Vehicle(quiet_sc, "proposed", np.random.default_rng(sc.seed))
+# as experiment.table2 draws them: once for both flights (before shared_noise: each its own draw)
+noise = experiment.shared_noise(sc) if hasattr(experiment, "shared_noise") else None
+v = batch.Vehicle(sc, "proposed", np.random.default_rng(sc.seed), noise=noise)
+q = batch.Vehicle(quiet_sc, "proposed", np.random.default_rng(sc.seed), noise=noise)
 t2 = clock()
 rec, quiet = experiment._series(sc.steps), experiment._series(sc.steps)
 acc = np.zeros(batch.METRIC_SIZE)
@@ -116,20 +138,33 @@ def cpu_seconds() -> float:
 
 
 def bench_table2(reps: int) -> dict:
+    """The command against an interpreter that imports exactly the modules it loads (``imports``), and,
+    for comparison with earlier rounds, against one that imports only IMPORTS_OF_TABLE2 (``listed``)."""
     full = [sys.executable, "-m", "mavdob", "table2", "--observers", "proposed"]
-    imports = [sys.executable, "-c", IMPORTS_OF_TABLE2]
     timed(full)  # kernels compiled or loaded once, files in the page cache
-    a, b = [], []
-    for _ in range(reps):
-        a.append(timed(full))
-        b.append(timed(imports))
+    names = json.loads(subprocess.run([sys.executable, "-c", MODULES_OF_TABLE2], cwd=ROOT, check=True,
+                                      capture_output=True, text=True).stdout)
+    with tempfile.NamedTemporaryFile("w", suffix=".txt", delete=False) as f:
+        f.write("\n".join(names))
+    imports = [sys.executable, "-c", IMPORT_MODULES, f.name]
+    listed = [sys.executable, "-c", IMPORTS_OF_TABLE2]
+    a, b, c = [], [], []
+    try:
+        for _ in range(reps):
+            a.append(timed(full))
+            b.append(timed(imports))
+            c.append(timed(listed))
+    finally:
+        os.unlink(f.name)
     inside = subprocess.run([sys.executable, "-c", INSIDE_TABLE2], cwd=ROOT, check=True, capture_output=True,
                             text=True, preexec_fn=one_core())
-    out = {"runs": reps, "inside": json.loads(inside.stdout)}
+    out = {"runs": reps, "modules": len(names), "inside": json.loads(inside.stdout)}
     for i, clock in enumerate(("wall", "cpu")):
         out[f"command_{clock}_s"] = statistics.median(x[i] for x in a)
         out[f"imports_{clock}_s"] = statistics.median(y[i] for y in b)
         out[f"beyond_imports_{clock}_s"] = statistics.median(x[i] - y[i] for x, y in zip(a, b))
+        out[f"listed_imports_{clock}_s"] = statistics.median(y[i] for y in c)
+        out[f"beyond_listed_imports_{clock}_s"] = statistics.median(x[i] - y[i] for x, y in zip(a, c))
     out["met"] = out["beyond_imports_cpu_s"] <= TARGET_TABLE2_S
     return out
 
@@ -343,8 +378,10 @@ def main(argv=None) -> int:
         r = res["table2"] = bench_table2(args.reps)
         print(f"1. mavdob table2 --observers proposed (40 s at 1 kHz), one core, median of {r['runs']}, CPU (wall): "
               f"{r['command_cpu_s']:.2f} s ({r['command_wall_s']:.2f} s); imports alone {r['imports_cpu_s']:.2f} s "
-              f"({r['imports_wall_s']:.2f} s); beyond imports {r['beyond_imports_cpu_s']:.3f} s "
-              f"({r['beyond_imports_wall_s']:.3f} s); target {TARGET_TABLE2_S} s: {'met' if r['met'] else 'NOT met'}")
+              f"({r['imports_wall_s']:.2f} s) for its {r['modules']} modules; beyond imports "
+              f"{r['beyond_imports_cpu_s']:.3f} s ({r['beyond_imports_wall_s']:.3f} s); target {TARGET_TABLE2_S} s: "
+              f"{'met' if r['met'] else 'NOT met'}; against IMPORTS_OF_TABLE2 alone "
+              f"({r['listed_imports_cpu_s']:.2f} s) {r['beyond_listed_imports_cpu_s']:.3f} s")
         print("   inside: " + ", ".join(f"{k} {v:.3f}" for k, v in r["inside"].items()), flush=True)
     if "kernels" in parts:
         r = res["kernels"] = bench_kernels()

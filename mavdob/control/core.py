@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mavdob._jit import assign, jit, preload
+from mavdob._jit import assign, jit, preload, preloading
 from mavdob.config import ObserverSpec, ReferenceSpec, Scenario
 from mavdob.control.laws import AttitudeController, PositionController, attitude_law, command_filter_step, position_law
 from mavdob.control.filters import filter_step_with, yaw_rate_prefilter
@@ -87,10 +87,12 @@ class ControllerCore:
             np.zeros(WORK_VECTORS + 3 + 3 + max(abdob_f[1].size, vbdob_f[1].size, self.rate_filter[1].size)),
             np.zeros((3, 2)),  # the command-filtered desired angles and their derivatives
         )
-        # Loaded now, not at the first sample (see _jit.preload); on copies, so the state stays.
-        scratch = [a.copy(order="K") if isinstance(a, np.ndarray) else a for a in self._kernel_args]
-        hover = (np.array([0.0, 0.0, self.g]), np.zeros(3), np.zeros(3), self._setpoint_m.copy(), np.zeros(3))
-        preload(core_step, *hover, tuple(scratch), True, *(np.empty(n) for n in (3, 3, 3, 4, 4, 4, 3)))
+        # Loaded now, not at the first sample (see _jit.preload); on copies, so the state stays
+        # (made only when it loads: the compiled loop builds 8 cores a sweep sample, and never preloads).
+        if preloading(core_step):
+            scratch = [a.copy(order="K") if isinstance(a, np.ndarray) else a for a in self._kernel_args]
+            hover = (np.array([0.0, 0.0, self.g]), np.zeros(3), np.zeros(3), self._setpoint_m.copy(), np.zeros(3))
+            preload(core_step, *hover, tuple(scratch), True, *(np.empty(n) for n in (3, 3, 3, 4, 4, 4, 3)))
 
     @property
     def setpoint_m(self) -> np.ndarray:

@@ -1,4 +1,5 @@
-"""Designed observer filters kept on disk, so that a run does not design them again.
+"""Designed observer filters and discretised set-up matrices kept on disk, so that a run does not
+design them again, nor import scipy.signal to do it (about 1 s of a warm ``mavdob table2``'s 2 s).
 
 Designing the observers (the proposed bank's least squares, then scipy's discretisation of every
 axis) costs about 0.05-0.1 s of CPU, a quarter of what a 40 s ``mavdob table2`` run costs beyond
@@ -12,6 +13,10 @@ Written atomically (a temporary file beside it, then renamed), so a reader sees 
 none.  At most MAX_FILES designs are kept (a sweep that varies an observer key makes a new one
 per sample): past that, the oldest half is deleted.  A file that cannot be read (truncated, corrupt, another format) is designed again and
 replaced; a directory that cannot be written only costs the design, never the run.
+
+``cont2discrete`` is scipy.signal.cont2discrete kept the same way (the command filter's and the
+reference's zero-order holds, the yaw-rate prefilter's Tustin: the same arrays, read back), and
+both keep what they read in memory too, so a process reads each file once.
 """
 
 from __future__ import annotations
@@ -30,40 +35,69 @@ from mavdob import _jit
 
 MATRICES = ("Ad", "Bd", "Cd", "Dd")
 MAX_FILES = 256  # each 2-40 kB
-_CODE = ("filters.py", "observers.py")
+OBSERVER_CODE = ("filters.py", "observers.py")  # the files (in control/) whose code makes a design
 
 
-@functools.lru_cache(maxsize=1)
-def _code_fingerprint() -> bytes:
-    import scipy
+@functools.lru_cache(maxsize=8)
+def _code_fingerprint(code: tuple[str, ...]) -> bytes:
+    import scipy  # the package only (a few ms): its version, not scipy.signal
 
     h = hashlib.sha256(f"numpy {np.__version__} scipy {scipy.__version__}".encode())
-    for name in _CODE:
+    for name in code:
         h.update((Path(__file__).parent / name).read_bytes())
     return h.digest()
 
 
-def path_for(key: tuple) -> Path:
-    """The file of a design with these inputs (``repr(key)`` must name every input)."""
-    h = hashlib.sha256(_code_fingerprint())
+def path_for(key: tuple, code: tuple[str, ...] = OBSERVER_CODE) -> Path:
+    """The file of a design with these inputs (``repr(key)`` must name every input) made by ``code``."""
+    h = hashlib.sha256(_code_fingerprint(code))
     h.update(repr(key).encode())
     return _jit.cache_directory() / f"design-{h.hexdigest()[:24]}.npz"
 
 
-def cached(key: tuple, design: Callable[[], dict[str, np.ndarray] | None]) -> dict[str, np.ndarray] | None:
-    """The matrices ``design()`` returns for ``key`` ({name: array} of MATRICES, or None for an
-    observer without a filter), read from disk when a run made them before."""
-    path = path_for(key)
+def cached(key: tuple, design: Callable[[], dict[str, np.ndarray] | None],
+           code: tuple[str, ...] = OBSERVER_CODE) -> dict[str, np.ndarray] | None:
+    """The arrays ``design()`` returns for ``key`` ({name: array}, e.g. of MATRICES, or None for an
+    observer without a filter), read from disk when a run made them before.  ``code``: the files of
+    control/ whose source the design depends on (an edit to one is another key)."""
+    path = path_for(key, code)
     try:
         with np.load(path, allow_pickle=False) as f:
             if "none" in f.files:
                 return None
-            return {m: f[m] for m in MATRICES}
+            return {m: f[m] for m in f.files}
     except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
         pass  # not there yet, or unreadable: design it (again)
     matrices = design()
     _write(path, matrices)
     return matrices
+
+
+_DISCRETISED: dict[bytes, tuple[np.ndarray, ...]] = {}
+_DISCRETISED_MAX = 256  # a sweep over a controller key makes one per sample: forget them past this
+
+
+def cont2discrete(system: tuple, dt_s: float, method: str = "zoh") -> tuple:
+    """scipy.signal.cont2discrete((A, B, C, D), dt_s, method) -> (Ad, Bd, Cd, Dd, dt_s), kept on disk
+    and in memory under the inputs' exact bytes: the same arrays scipy returns, without importing
+    scipy.signal when a run made them before.  Fresh copies each call (callers may keep them)."""
+    arrays = [np.atleast_2d(np.asarray(m, dtype=float)) for m in system]
+    h = hashlib.sha256(f"{method} {float(dt_s)!r}".encode())
+    for a in arrays:
+        h.update(repr(a.shape).encode())
+        h.update(a.tobytes())
+    digest = h.digest()
+    if digest not in _DISCRETISED:
+        def design():
+            from scipy import signal
+
+            return dict(zip(MATRICES, signal.cont2discrete(tuple(arrays), dt_s, method=method)[:4]))
+
+        m = cached(("cont2discrete", digest.hex()), design, code=())
+        if len(_DISCRETISED) >= _DISCRETISED_MAX:
+            _DISCRETISED.clear()
+        _DISCRETISED[digest] = tuple(m[name] for name in MATRICES)
+    return (*(a.copy() for a in _DISCRETISED[digest]), dt_s)
 
 
 def _write(path: Path, matrices: dict[str, np.ndarray] | None) -> None:

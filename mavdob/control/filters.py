@@ -23,11 +23,11 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import signal
-from scipy.linalg import block_diag
-from scipy.optimize import least_squares
+from scipy.linalg import block_diag  # loaded by numba anyway; scipy.signal and .optimize are imported where
+# they are used: a run whose designs come from the disk cache (control/design_cache.py) needs neither
 
 from mavdob._jit import jit
+from mavdob.control import design_cache
 
 BAND_RATIO_MIN = 1.02  # narrower bands than this have almost no gain: (rho^2-1)/(rho^2+1) < 0.02
 BAND_RATIO_MAX = 4.0
@@ -152,6 +152,8 @@ def _design_bank(harmonics_hz: tuple[float, ...], g_rad_s: float, g0_rad_s: floa
         q = proposed_q_response(w, g_rad_s, g0_rad_s, band_edges(w, np.exp(log_rho)))
         return np.abs(1.0 - q)
 
+    from scipy.optimize import least_squares
+
     x0 = np.full(w.size, np.log(1.3))
     sol = least_squares(residual, x0, bounds=(np.log(BAND_RATIO_MIN), np.log(BAND_RATIO_MAX)))
     return tuple(band_edges(w, np.exp(sol.x)))
@@ -224,6 +226,8 @@ class DiscreteFilter:
     @classmethod
     def from_continuous(cls, sys: StateSpace, dt_s: float, method: str = "bilinear") -> "DiscreteFilter":
         """Discretise with scipy.signal.cont2discrete ('bilinear' is Tustin)."""
+        from scipy import signal
+
         Ad, Bd, Cd, Dd, _ = signal.cont2discrete((sys.A, sys.B, sys.C, sys.D), dt_s, method=method)
         return cls(np.asarray(Ad), np.asarray(Bd), np.asarray(Cd), np.asarray(Dd), dt_s)
 
@@ -254,7 +258,8 @@ def yaw_rate_prefilter(cutoff_hz: float, dt_s: float) -> "tuple[np.ndarray, np.n
     g = 2 * np.pi * cutoff_hz
     rates = StateSpace(np.array([[-g]]), np.array([[0.0, 0.0, g]]), np.array([[0.0], [0.0], [1.0]]),
                        np.diag([1.0, 1.0, 0.0]))
-    f = DiscreteFilter.from_continuous(rates, dt_s)
+    Ad, Bd, Cd, Dd, _ = design_cache.cont2discrete((rates.A, rates.B, rates.C, rates.D), dt_s, method="bilinear")
+    f = DiscreteFilter(Ad, Bd, Cd, Dd, dt_s)  # from_continuous's filter, the discretisation kept on disk
     return f.M, f.x
 
 
@@ -323,6 +328,8 @@ def _notch_cascade(harmonics_hz, bandwidth_rad_s: float, dt_s: float, at_dc: boo
         sections.append(([1.0, -2.0 * c, 1.0], [1.0, -2.0 * rho * c, rho * rho]))
     if not sections:
         return DiscreteStateSpace(np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.ones((1, 1)), dt_s)
+    from scipy import signal
+
     # The algebra of a cascade is the same in discrete time: ``series`` on the (A, B, C, D) of each section.
     cascade = functools.reduce(series, (StateSpace(*signal.tf2ss(num, den)) for num, den in sections))
     return DiscreteStateSpace(cascade.A, cascade.B, cascade.C, cascade.D, dt_s)

@@ -7,7 +7,7 @@ the mixer and the Euler-rate kernels).  The kernels it calls from Python, found 
 dispatchers with a signature after a flight through startup, normal, propagated state and failsafe:
 ``core.core_step`` (observers, laws, mixer inside), ``mixer.mix`` (the failsafe law),
 ``laws.euler_rates`` (a state brought forward to its sample), and ``frames.rotation_zyx`` and
-``frames.wrap_pi`` (dead reckoning, the codec; loaded when ``mavdob.frames`` is imported).
+``frames.wrap_pi`` (dead reckoning, the codec: ``frames.preload_kernels``).
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ from mavdob.config import Scenario
 from mavdob.control.core import ControllerCore
 from mavdob.control.laws import euler_rates
 from mavdob.control.mixer import Mixer
+from mavdob.frames import preload_kernels
 
 
 def load_controller_kernels(scenario: Scenario, observer: str) -> float:
@@ -31,4 +32,5 @@ def load_controller_kernels(scenario: Scenario, observer: str) -> float:
     vehicle = scenario.nominal_vehicle()
     Mixer(vehicle).mix(np.array([vehicle.mass_kg * vehicle.gravity_m_s2, 0.0, 0.0, 0.0]))
     preload(euler_rates, np.zeros(3), np.zeros(3))
+    preload_kernels()
     return time.perf_counter() - start

@@ -22,9 +22,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy import signal
 
 from mavdob._jit import jit
+from mavdob.control import design_cache
 from mavdob.frames import wrap_pi
 from mavdob.params import ControllerParams
 
@@ -79,7 +79,7 @@ class CommandFilter:
     diverged at 2 of 25 start times, at 4 w at none; the noise passed grows with p (realistic,
     proposed DOB: the mixer cuts the demand on 0.8 % of steps at 2 w, 1.15 % at 4 w, 5.4 % with
     the second-order filter).  Discretised exactly (zero-order hold on u)
-    by scipy.signal.cont2discrete; ``state`` is updated in place.
+    by scipy.signal.cont2discrete (kept on disk: control/design_cache.py); ``state`` is updated in place.
     """
 
     def __init__(self, omega_rad_s: float, zeta: float, dt_s: float, channels: int, pole_ratio: float = 4.0):
@@ -88,7 +88,7 @@ class CommandFilter:
         a2, a1 = 2.0 * zeta * w + p, w * w + 2.0 * zeta * w * p
         A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [-w * w * p, -a1, -a2]])
         B = np.array([[0.0], [0.0], [w * w * p]])
-        Ad, Bd, *_ = signal.cont2discrete((A, B, np.eye(3), np.zeros((3, 1))), dt_s, method="zoh")
+        Ad, Bd, *_ = design_cache.cont2discrete((A, B, np.eye(3), np.zeros((3, 1))), dt_s, method="zoh")
         self.A, self.Ad, self.Bd = A, Ad, Bd[:, 0]
         self.coeffs = np.array([*Ad.ravel(), *self.Bd])
         self.state = np.zeros((3, channels))

@@ -39,7 +39,7 @@ from mavdob.control.filters import (
     series,
     type2_q,
 )
-from mavdob.control.periodic import base_row, line_arrays, line_row, periodic_step
+from mavdob.control.periodic import LINE_SIZE, base_row, line_arrays, line_row, periodic_step
 
 POSITION_AXES = ("x", "y", "z")
 ATTITUDE_AXES = ("phi", "theta", "psi")
@@ -136,7 +136,22 @@ def delay_lines(kind: str, spec: ObserverSpec, axes: tuple[str, ...], dt_s: floa
     stages, then one line per fundamental in ``periodic_fundamentals_hz``, in the order given (the
     cascade's order), each Q's half-gain at ``periodic_bandwidth_rad_s`` but at most
     ``periodic_max_harmonic`` times its fundamental; for "adaptive", those in ``adaptive_tracked_hz``
-    tracked.  Zero rows for the other kinds."""
+    tracked.  Zero rows for the other kinds.  The rows (a tracked line's band-pass is scipy's design)
+    are made once per process and kept on disk (control/design_cache.py); the arrays are new."""
+    return line_arrays(list(_line_rows(kind, spec, axes, float(dt_s))))
+
+
+@functools.lru_cache(maxsize=64)
+def _line_rows(kind: str, spec: ObserverSpec, axes: tuple[str, ...], dt_s: float) -> np.ndarray:
+    """The rows of ``delay_lines`` as one (rows, LINE_SIZE) array (nothing writes it)."""
+    if kind not in DELAY_LINE_KINDS:
+        return np.zeros((0, LINE_SIZE))
+    key = ("delay lines", kind, spec, axes, dt_s)
+    return design_cache.cached(key, lambda: {"rows": np.array(_design_rows(kind, spec, axes, dt_s), dtype=float)},
+                               code=("observers.py", "periodic.py"))["rows"]
+
+
+def _design_rows(kind: str, spec: ObserverSpec, axes: tuple[str, ...], dt_s: float) -> list[np.ndarray]:
     rows = []
     if kind in DELAY_LINE_KINDS:
         for i, axis in enumerate(axes):
@@ -150,7 +165,7 @@ def delay_lines(kind: str, spec: ObserverSpec, axes: tuple[str, ...], dt_s: floa
                 rows.append(line_row(i, f, g, dt_s, getattr(spec.periodic_learning_gain, axis), f in tracked,
                                      spec.adaptive_range, spec.adaptive_notch_rad_s, spec.adaptive_loop_rad_s,
                                      spec.adaptive_power_rad_s))
-    return line_arrays(rows)
+    return rows
 
 
 def stacked_filter(systems: list[DiscreteStateSpace], input_order=None) -> DiscreteFilter:

@@ -91,7 +91,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy import signal
 
 from mavdob._jit import jit
 
@@ -157,6 +156,8 @@ def line_row(axis: int, fundamental_hz: float, bandwidth_rad_s: float, dt_s: flo
         # The tracker's input: the tracking range alone (Butterworth band-pass, scipy's design), so that
         # the other harmonics and the slow terms, far stronger after the notch's resonance, do not
         # pull the estimate off the fundamental (each pulls it towards itself by its power there).
+        from scipy import signal  # here, not at import: 1 s that a run without a tracked line need not pay
+
         sos = signal.butter(BAND_SECTIONS, [row[W_MIN], row[W_MAX]], btype="bandpass", fs=2.0 * math.pi / dt_s,
                             output="sos")
         for k, (b0, b1, b2, _, a1, a2) in enumerate(sos):

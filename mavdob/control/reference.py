@@ -35,10 +35,10 @@ import math
 
 import numpy as np
 
-from scipy import signal
 
 from mavdob._jit import assign, jit
 from mavdob.config import ReferenceSpec
+from mavdob.control import design_cache
 
 # 5 cm: five times the position noise of the scenarios (1 cm std), and well inside the landing-gear
 # stroke of nothing: a vehicle that high has left the ground.  Our choice.
@@ -125,7 +125,7 @@ def reference_arrays(spec: ReferenceSpec, dt_s: float) -> tuple[np.ndarray, np.n
     """(rc, rs) of ``reference_step`` for a scenario's [reference] table."""
     w = spec.smoothing_rad_s
     A, B = np.array([[0.0, 1.0], [-w * w, -2.0 * w]]), np.array([[0.0], [w * w]])
-    Ad, Bd, *_ = signal.cont2discrete((A, B, np.eye(2), np.zeros((2, 1))), dt_s, method="zoh")
+    Ad, Bd, *_ = design_cache.cont2discrete((A, B, np.eye(2), np.zeros((2, 1))), dt_s, method="zoh")
     wp = np.asarray(spec.waypoints_m, dtype=float).reshape(-1)
     rc = np.array([spec.speed_m_s, spec.accel_m_s2, spec.dwell_s, dt_s, len(spec.waypoints_m),
                    1.0 if spec.start_on_ground else 0.0, AIRBORNE_HEIGHT_M, *Ad.ravel(), *Bd[:, 0], w,

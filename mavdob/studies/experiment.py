@@ -8,6 +8,7 @@ the (command-filtered) desired angles the controller used at that sample.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -133,11 +134,13 @@ def run_inprocess(scenario: Scenario, observer: str, seed: int | None = None,
     return _result(scenario, observer, rec, k + 1, diverged)
 
 
-def run_compiled(scenario: Scenario, observer: str, seed: int | None = None) -> RunResult:
+def run_compiled(scenario: Scenario, observer: str, seed: int | None = None,
+                 noise: np.ndarray | None = None) -> RunResult:
     """``run_inprocess`` in one compiled call (``batch.fly``): the same numbers, step by step
-    (tests/test_batch.py), without Python in the loop."""
+    (tests/test_batch.py), without Python in the loop.  ``noise``: the sensor normals this seed
+    gives (``shared_noise``), drawn once for flights that share the seed."""
     rng = np.random.default_rng(scenario.seed if seed is None else seed)
-    v = batch.Vehicle(scenario, observer, rng)
+    v = batch.Vehicle(scenario, observer, rng, noise=noise)
     rec = _series(scenario.steps)
     acc = np.zeros(batch.METRIC_SIZE)
     m, code = batch.fly(v.sim_args, v.state, v.omega_held, v.core._kernel_args, v.noise, v.setpoint, 0,
@@ -145,6 +148,13 @@ def run_compiled(scenario: Scenario, observer: str, seed: int | None = None) -> 
     # The time of the last sample flown, computed as Simulator.t_s computes it
     diverged = None if code == batch.FLYING else (m - 1) * scenario.dt_s
     return _result(scenario, observer, rec, m, diverged)
+
+
+def shared_noise(scenario: Scenario, seed: int | None = None) -> np.ndarray:
+    """The sensor normals ``run_compiled(scenario, any observer, seed)`` draws: the simulator's
+    Generator gives them before any other draw (the link's delays come from a child of it), so
+    they depend on the seed and the number of steps only (tests/test_table2.py checks the rows)."""
+    return batch.draw_noise(np.random.default_rng(scenario.seed if seed is None else seed), scenario.steps)
 
 
 def _series(n: int) -> tuple[np.ndarray, ...]:
@@ -250,6 +260,8 @@ def table2(scenario: Scenario, observers, runner=run_compiled, estimate_noise: b
 
     ``estimate_noise``: also fly each observer without the disturbance, for the estimates' noise
     rows (``summarize``)."""
+    if runner is run_compiled:  # every flight here draws the same sensor noise: draw it once
+        runner = functools.partial(run_compiled, noise=shared_noise(scenario))
     results = {obs: runner(scenario, obs) for obs in observers}
     quiet = {obs: runner(without_disturbance(scenario), obs) if estimate_noise else None for obs in observers}
     return {
