@@ -17,7 +17,7 @@ discretised), "internal-model" (designed in discrete time, delay included), and 
 
 from __future__ import annotations
 
-import dataclasses
+import copy
 import functools
 
 import numpy as np
@@ -246,8 +246,13 @@ def _design(dob: type, kind: str, spec: ObserverSpec, dt_s: float) -> dict[str, 
 
 
 def _fresh(design: DiscreteFilter | None) -> DiscreteFilter | None:
-    """A filter of that design with its own zero state."""
-    return None if design is None else dataclasses.replace(design)
+    """A filter of that design with its own zero state; it shares the design's matrices and their
+    product entries M (nothing writes them), instead of forming M again for every observer built."""
+    if design is None:
+        return None
+    fresh = copy.copy(design)
+    fresh.x = np.zeros_like(design.x)
+    return fresh
 
 
 def filter_arrays(dob: AccelerationDOB | VelocityDOB, inputs: int) -> tuple[np.ndarray, ...]:

@@ -307,9 +307,18 @@ def columns(spec: SweepSpec) -> tuple[str, ...]:
     return (*ROW_KEYS, *(v.key for v in spec.vary), *RESULT_KEYS)
 
 
-def batches(spec: SweepSpec) -> list[list[int]]:
-    n, size = spec.total, spec.batch_size
-    return [list(range(a, min(a + size, n))) for a in range(0, n, size)]
+def batches(spec: SweepSpec, workers: int = 1) -> list[list[int]]:
+    """The tasks, runs of consecutive samples: ``batch_size`` long, and on more than one worker shorter
+    towards the end (guided self-scheduling: a task takes at most 1 / (2 workers) of the samples
+    left), down to single samples, so that no worker idles for a whole batch while another ends one
+    (at 4 samples x 8 observers x 10 s, one core stood idle for 0.7 s of a 4 s sweep).  The rows do
+    not depend on the cut (each sample is its own draw)."""
+    out, a, n = [], 0, spec.total
+    while a < n:
+        size = spec.batch_size if workers <= 1 else max(1, min(spec.batch_size, math.ceil((n - a) / (2 * workers))))
+        out.append(list(range(a, min(a + size, n))))
+        a += size
+    return out
 
 
 def run_sweep(spec: SweepSpec, workers: int = 1, scheduler: str | None = None, progress: bool = True) -> dict:
@@ -318,7 +327,7 @@ def run_sweep(spec: SweepSpec, workers: int = 1, scheduler: str | None = None, p
     Local processes (``workers``; 1 = this process), or the Dask cluster at ``scheduler``."""
     from tqdm import tqdm
 
-    work = batches(spec)
+    work = batches(spec, workers) if not scheduler else None
     bar = tqdm(total=spec.total, unit="sample", desc="sweep", disable=not progress, smoothing=0.1)
     done: dict[int, list[tuple]] = {}
     try:
@@ -331,8 +340,9 @@ def run_sweep(spec: SweepSpec, workers: int = 1, scheduler: str | None = None, p
     return {name: np.array([r[c] for r in rows]) for c, name in enumerate(columns(spec))}
 
 
-def _execute(spec: SweepSpec, work: list[list[int]], workers: int, scheduler: str | None):
-    """Yield (first sample index, rows) per batch as batches finish."""
+def _execute(spec: SweepSpec, work: list[list[int]] | None, workers: int, scheduler: str | None):
+    """Yield (first sample index, rows) per batch as batches finish (``work``: the batches; on a
+    cluster, cut for its number of worker threads)."""
     if scheduler:
         from distributed import Client, as_completed
 
@@ -342,6 +352,7 @@ def _execute(spec: SweepSpec, work: list[list[int]], workers: int, scheduler: st
             raise SchedulerUnreachable(f"no Dask scheduler answered at {scheduler} within {SCHEDULER_TIMEOUT_S:g} s"
                                        f" ({type(exc).__name__}: {exc})") from None
         with client:
+            work = batches(spec, max(1, sum(client.nthreads().values())))
             futures = client.map(run_samples, [spec] * len(work), work, pure=False)
             for fut in as_completed(futures):
                 rows = fut.result()
