@@ -361,10 +361,15 @@ def _execute(spec: SweepSpec, work: list[list[int]] | None, workers: int, schedu
         for indices in work:
             yield indices[0], run_samples(spec, indices)
     else:
+        import multiprocessing
+        import sys
         from concurrent.futures import ProcessPoolExecutor, as_completed as completed
 
         _warm_up(spec)  # forked workers inherit the loaded kernels and the bank designs
-        with ProcessPoolExecutor(max_workers=workers) as pool:
+        # Forked, by name: Python 3.14 makes forkserver the default on Linux, whose workers would each
+        # import numpy, scipy and numba and load the kernels again (about 1 s of CPU each).
+        context = multiprocessing.get_context("fork") if sys.platform.startswith("linux") else None
+        with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
             futures = [pool.submit(run_samples, spec, indices) for indices in work]
             for fut in completed(futures):
                 rows = fut.result()
