@@ -200,6 +200,8 @@ def bench_sweep(duration_s: float, samples: int, workers: int) -> dict:
            "vehicle_steps_per_cpu_s": n / cpu,
            "diverged_fraction": float(np.mean(rows["status"] == "diverged"))}
     out["met"] = out["vehicle_steps_per_s"] >= TARGET_VEHICLE_STEPS_S
+    out["command"] = bench_sweep_command(duration_s, samples, workers)
+    out["command"]["vehicle_steps_per_s"] = n / out["command"]["wall_s"]
     # The compiled loop alone, one core: one sample's vehicles, set-up excluded
     values, rng = spec.sample(0)
     noise = batch.draw_noise(rng, sc.steps)
@@ -213,6 +215,26 @@ def bench_sweep(duration_s: float, samples: int, workers: int) -> dict:
         loop[obs] = 1e6 * (time.process_time() - t0) / int(steps[0])
     out["loop_us_per_step_one_core"] = loop
     return out
+
+
+def bench_sweep_command(duration_s: float, samples: int, workers: int) -> dict:
+    """The same sweep as a user runs it, ``mavdob sweep SPEC --workers N`` in a fresh interpreter: wall
+    and CPU (its workers included) from start to exit, imports and numba's start included."""
+    with tempfile.TemporaryDirectory() as tmp:
+        spec = Path(tmp) / "spec.toml"
+        spec.write_text(f'scenario = "paper"\nobservers = {json.dumps(list(OBSERVER_NAMES))}\nseed = 1\n'
+                        f"duration_s = {duration_s}\nsettle_time_s = {min(5.0, duration_s / 2)}\nsamples = {samples}\n"
+                        '[vary]\n"uncertainty.mass_factor" = [0.7, 1.3]\n"uncertainty.inertia_factor" = [0.7, 1.3]\n'
+                        '"disturbance.frequency_factor" = [0.8, 1.2]\n')
+        cmd = [sys.executable, "-m", "mavdob", "sweep", str(spec), "--workers", str(workers), "--out", tmp, "--no-plots",
+               "--no-progress", "--format", "csv"]
+        t0 = time.perf_counter()
+        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL)
+        _, status, usage = os.wait4(proc.pid, 0)
+        wall = time.perf_counter() - t0
+        if os.waitstatus_to_exitcode(status):
+            raise RuntimeError(f"{cmd} failed")
+    return {"wall_s": wall, "cpu_s": usage.ru_utime + usage.ru_stime}
 
 
 def bench_kernels(reps: int = 5) -> dict:
@@ -394,6 +416,9 @@ def main(argv=None) -> int:
               f"(target {TARGET_VEHICLE_STEPS_S:,}: {'met' if r['met'] else 'NOT met'}); "
               f"{r['vehicle_steps_per_cpu_s']:,.0f} per CPU-second; "
               f"{100 * r['diverged_fraction']:.0f} % of flights diverged")
+        cm = r["command"]
+        print(f"   as a command (mavdob sweep, imports and start included): {cm['wall_s']:.1f} s wall, {cm['cpu_s']:.1f} s "
+              f"CPU, {cm['vehicle_steps_per_s']:,.0f} vehicle-steps/s")
         print("   compiled loop alone, one core, CPU us per vehicle-step: "
               + ", ".join(f"{o} {u:.2f}" for o, u in r["loop_us_per_step_one_core"].items()), flush=True)
     if "rotorpy" in parts:
