@@ -87,9 +87,12 @@ def test_a_sweep_over_an_observer_key_does_not_fill_the_disk(cache_dir, monkeypa
 def test_cont2discrete_is_scipys_read_back(cache_dir, monkeypatch):
     """The set-up's discretisations (command filter, reference, yaw-rate prefilter) are read from disk
     on a later run, equal to scipy.signal.cont2discrete bit for bit, without calling it."""
+    import sys
+
     from scipy import signal
 
     design_cache._DISCRETISED.clear()
+    monkeypatch.delitem(sys.modules, "scipy.signal")  # as in a run that has not imported it: kept on disk
     w = 40.0
     system = (np.array([[0.0, 1.0], [-w * w, -2.0 * w]]), np.array([[0.0], [w * w]]), np.eye(2), np.zeros((2, 1)))
     want = {m: signal.cont2discrete(system, 1e-3, method=m) for m in ("zoh", "bilinear")}
@@ -104,12 +107,19 @@ def test_cont2discrete_is_scipys_read_back(cache_dir, monkeypatch):
     def not_again(*args, **kwargs):
         raise AssertionError("discretised again instead of read from disk")
 
+    real = signal.cont2discrete
     monkeypatch.setattr(signal, "cont2discrete", not_again)
     for method in want:
         again = design_cache.cont2discrete(system, 1e-3, method=method)
         assert all(np.array_equal(a, b) for a, b in zip(want[method][:4], again[:4]))
     with pytest.raises(AssertionError, match="discretised again"):  # another period: another design
         design_cache.cont2discrete(system, 2e-3, method="zoh")
+    # scipy.signal imported: computed, kept in memory only (no file per sample of a sweep)
+    monkeypatch.setitem(sys.modules, "scipy.signal", signal)
+    monkeypatch.setattr(signal, "cont2discrete", real)
+    design_cache._DISCRETISED.clear()
+    design_cache.cont2discrete(system, 3e-3, method="zoh")
+    assert len(list(cache_dir.glob("design-*.npz"))) == 2 and len(design_cache._DISCRETISED) == 1
     design_cache._DISCRETISED.clear()
 
 

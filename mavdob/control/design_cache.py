@@ -24,6 +24,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import os
+import sys
 import tempfile
 import zipfile
 from pathlib import Path
@@ -80,7 +81,10 @@ _DISCRETISED_MAX = 256  # a sweep over a controller key makes one per sample: fo
 def cont2discrete(system: tuple, dt_s: float, method: str = "zoh") -> tuple:
     """scipy.signal.cont2discrete((A, B, C, D), dt_s, method) -> (Ad, Bd, Cd, Dd, dt_s), kept on disk
     and in memory under the inputs' exact bytes: the same arrays scipy returns, without importing
-    scipy.signal when a run made them before.  Fresh copies each call (callers may keep them)."""
+    scipy.signal when a run made them before.  Once scipy.signal is imported anyway, computing is
+    cheaper than a file: then only memory keeps them (a sweep over a controller key would otherwise
+    write a file per sample and push the observers' designs out).  Fresh copies each call (callers
+    may keep them)."""
     arrays = [np.atleast_2d(np.asarray(m, dtype=float)) for m in system]
     h = hashlib.sha256(f"{method} {float(dt_s)!r}".encode())
     for a in arrays:
@@ -93,7 +97,7 @@ def cont2discrete(system: tuple, dt_s: float, method: str = "zoh") -> tuple:
 
             return dict(zip(MATRICES, signal.cont2discrete(tuple(arrays), dt_s, method=method)[:4]))
 
-        m = cached(("cont2discrete", digest.hex()), design, code=())
+        m = design() if "scipy.signal" in sys.modules else cached(("cont2discrete", digest.hex()), design, code=())
         if len(_DISCRETISED) >= _DISCRETISED_MAX:
             _DISCRETISED.clear()
         _DISCRETISED[digest] = tuple(m[name] for name in MATRICES)
