@@ -158,6 +158,8 @@ from mavdob.studies import batch
 sc = load_scenario(sys.argv[1])
 v = batch.Vehicle(sc, sys.argv[2], np.random.default_rng(sc.seed))
 acc, rec, counts = np.zeros(batch.METRIC_SIZE), batch._not_recorded(), []
+# No step: loads the kernel, which starts numba's runtime (and its statistics) before the first count
+batch.fly(v.sim_args, v.state, v.omega_held, v.core._kernel_args, v.noise, v.setpoint, 0, 0, v.settle_step, acc, *rec)
 for k0, k1 in ((0, 10), (10, 20), (20, 120)):
     before = rtsys.get_allocation_stats().alloc
     batch.fly(v.sim_args, v.state, v.omega_held, v.core._kernel_args, v.noise, v.setpoint, k0, k1, v.settle_step,

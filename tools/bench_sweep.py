@@ -214,6 +214,13 @@ def bench_sweep(duration_s: float, samples: int, workers: int) -> dict:
         _, steps, _ = batch.fly_vehicles(v, noise[None], [0])
         loop[obs] = 1e6 * (time.process_time() - t0) / int(steps[0])
     out["loop_us_per_step_one_core"] = loop
+    # A sample's set-up (its noise and its vehicles, sweep.sample_vehicles), one core, CPU
+    from mavdob.studies.sweep import sample_vehicles
+
+    t0 = time.process_time()
+    for i in range(8):
+        sample_vehicles(spec, i % samples)
+    out["setup_ms_per_sample"] = 1e3 * (time.process_time() - t0) / 8
     return out
 
 
@@ -420,7 +427,9 @@ def main(argv=None) -> int:
         print(f"   as a command (mavdob sweep, imports and start included): {cm['wall_s']:.1f} s wall, {cm['cpu_s']:.1f} s "
               f"CPU, {cm['vehicle_steps_per_s']:,.0f} vehicle-steps/s")
         print("   compiled loop alone, one core, CPU us per vehicle-step: "
-              + ", ".join(f"{o} {u:.2f}" for o, u in r["loop_us_per_step_one_core"].items()), flush=True)
+              + ", ".join(f"{o} {u:.2f}" for o, u in r["loop_us_per_step_one_core"].items()))
+        print(f"   a sample's set-up (noise and {r['observers']} vehicles), one core: {r['setup_ms_per_sample']:.1f} ms CPU",
+              flush=True)
     if "rotorpy" in parts:
         vehicles = args.sweep_samples * len(OBSERVER_NAMES)
         r = res["rotorpy"] = bench_rotorpy(args.sweep_duration, 1e-3, vehicles)

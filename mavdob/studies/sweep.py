@@ -280,16 +280,21 @@ def run_samples(spec: SweepSpec, indices) -> list[tuple]:
     indices.  Each sample's observers fly side by side in one compiled call, on one noise draw."""
     rows = []
     for i in indices:
-        values, noise_rng = spec.sample(i)
-        sc = spec.scenario(values)
-        noise = batch.draw_noise(noise_rng, sc.steps)
-        # noise_rng also seeds the sample's link delays (a [link_delay] scenario), alike for every observer
-        vehicles = [batch.Vehicle(sc, obs, noise_rng, noise=noise) for obs in spec.observers]
+        values, sc, noise, vehicles = sample_vehicles(spec, i)
         accs, steps, codes = batch.fly_vehicles(vehicles, noise[None], [0] * len(vehicles))
         g, j = divmod(i, spec.samples)
         for obs, acc, m, code in zip(spec.observers, accs, steps, codes):
             rows.append((i, g, j, *values.values(), *result_row(obs, acc, int(m), int(code), sc.dt_s)))
     return rows
+
+
+def sample_vehicles(spec: SweepSpec, i: int) -> tuple[dict, Scenario, np.ndarray, list[batch.Vehicle]]:
+    """Sample i's set-up: its varied values, its scenario, its sensor noise and one Vehicle per observer."""
+    values, noise_rng = spec.sample(i)
+    sc = spec.scenario(values)
+    noise = batch.draw_noise(noise_rng, sc.steps)
+    # noise_rng also seeds the sample's link delays (a [link_delay] scenario), alike for every observer
+    return values, sc, noise, [batch.Vehicle(sc, obs, noise_rng, noise=noise) for obs in spec.observers]
 
 
 def result_row(observer: str, acc: np.ndarray, steps: int, code: int, dt_s: float) -> tuple:
