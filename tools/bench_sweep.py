@@ -57,6 +57,26 @@ TARGET_VEHICLE_STEPS_S = 1_000_000
 TARGET_RSS_BYTES = 1 << 30
 IMPORTS_OF_TABLE2 = ("import mavdob.commands.cli, mavdob.commands.common, mavdob.commands.table2, "
                      "mavdob.studies.experiment")
+# The modules `mavdob table2` has loaded when it ends (numpy, scipy, numba, ours, and the parts of numba
+# that it imports at its first kernel call), in the order they were first imported: the baseline
+# imports exactly these, so that "beyond the imports" is what the run itself costs.
+MODULES_OF_TABLE2 = """
+import contextlib, io, json, sys
+from mavdob.commands.cli import main
+with contextlib.redirect_stdout(io.StringIO()):
+    main(["table2", "--observers", "proposed"])
+print(json.dumps(list(sys.modules)))
+"""
+IMPORT_MODULES = """
+import importlib, sys
+failed = 0
+for name in open(sys.argv[1]).read().split():
+    try:
+        importlib.import_module(name)
+    except ImportError:
+        failed += 1
+sys.exit(3 if failed else 0)
+"""
 INSIDE_TABLE2 = """
 import json, time
 clock = time.process_time  # CPU time: the wall clock also counts the other sessions' turns
@@ -67,8 +87,10 @@ from mavdob.studies import batch, experiment
 t1 = clock()
 sc = load_scenario("paper")
 quiet_sc = experiment.without_disturbance(sc)
-v = batch.Vehicle(sc, "proposed", np.random.default_rng(sc.seed))
-q = batch.Vehicle(quiet_sc, "proposed", np.random.default_rng(sc.seed))
+# as experiment.table2 draws them: once for both flights (before shared_noise: each its own draw)
+noise = experiment.shared_noise(sc) if hasattr(experiment, "shared_noise") else None
+v = batch.Vehicle(sc, "proposed", np.random.default_rng(sc.seed), noise=noise)
+q = batch.Vehicle(quiet_sc, "proposed", np.random.default_rng(sc.seed), noise=noise)
 t2 = clock()
 rec, quiet = experiment._series(sc.steps), experiment._series(sc.steps)
 acc = np.zeros(batch.METRIC_SIZE)
@@ -116,20 +138,33 @@ def cpu_seconds() -> float:
 
 
 def bench_table2(reps: int) -> dict:
+    """The command against an interpreter that imports exactly the modules it loads (``imports``), and,
+    for comparison with earlier rounds, against one that imports only IMPORTS_OF_TABLE2 (``listed``)."""
     full = [sys.executable, "-m", "mavdob", "table2", "--observers", "proposed"]
-    imports = [sys.executable, "-c", IMPORTS_OF_TABLE2]
     timed(full)  # kernels compiled or loaded once, files in the page cache
-    a, b = [], []
-    for _ in range(reps):
-        a.append(timed(full))
-        b.append(timed(imports))
+    names = json.loads(subprocess.run([sys.executable, "-c", MODULES_OF_TABLE2], cwd=ROOT, check=True,
+                                      capture_output=True, text=True).stdout)
+    with tempfile.NamedTemporaryFile("w", suffix=".txt", delete=False) as f:
+        f.write("\n".join(names))
+    imports = [sys.executable, "-c", IMPORT_MODULES, f.name]
+    listed = [sys.executable, "-c", IMPORTS_OF_TABLE2]
+    a, b, c = [], [], []
+    try:
+        for _ in range(reps):
+            a.append(timed(full))
+            b.append(timed(imports))
+            c.append(timed(listed))
+    finally:
+        os.unlink(f.name)
     inside = subprocess.run([sys.executable, "-c", INSIDE_TABLE2], cwd=ROOT, check=True, capture_output=True,
                             text=True, preexec_fn=one_core())
-    out = {"runs": reps, "inside": json.loads(inside.stdout)}
+    out = {"runs": reps, "modules": len(names), "inside": json.loads(inside.stdout)}
     for i, clock in enumerate(("wall", "cpu")):
         out[f"command_{clock}_s"] = statistics.median(x[i] for x in a)
         out[f"imports_{clock}_s"] = statistics.median(y[i] for y in b)
         out[f"beyond_imports_{clock}_s"] = statistics.median(x[i] - y[i] for x, y in zip(a, b))
+        out[f"listed_imports_{clock}_s"] = statistics.median(y[i] for y in c)
+        out[f"beyond_listed_imports_{clock}_s"] = statistics.median(x[i] - y[i] for x, y in zip(a, c))
     out["met"] = out["beyond_imports_cpu_s"] <= TARGET_TABLE2_S
     return out
 
@@ -165,6 +200,8 @@ def bench_sweep(duration_s: float, samples: int, workers: int) -> dict:
            "vehicle_steps_per_cpu_s": n / cpu,
            "diverged_fraction": float(np.mean(rows["status"] == "diverged"))}
     out["met"] = out["vehicle_steps_per_s"] >= TARGET_VEHICLE_STEPS_S
+    out["command"] = bench_sweep_command(duration_s, samples, workers)
+    out["command"]["vehicle_steps_per_s"] = n / out["command"]["wall_s"]
     # The compiled loop alone, one core: one sample's vehicles, set-up excluded
     values, rng = spec.sample(0)
     noise = batch.draw_noise(rng, sc.steps)
@@ -177,7 +214,34 @@ def bench_sweep(duration_s: float, samples: int, workers: int) -> dict:
         _, steps, _ = batch.fly_vehicles(v, noise[None], [0])
         loop[obs] = 1e6 * (time.process_time() - t0) / int(steps[0])
     out["loop_us_per_step_one_core"] = loop
+    # A sample's set-up (its noise and its vehicles, sweep.sample_vehicles), one core, CPU
+    from mavdob.studies.sweep import sample_vehicles
+
+    t0 = time.process_time()
+    for i in range(8):
+        sample_vehicles(spec, i % samples)
+    out["setup_ms_per_sample"] = 1e3 * (time.process_time() - t0) / 8
     return out
+
+
+def bench_sweep_command(duration_s: float, samples: int, workers: int) -> dict:
+    """The same sweep as a user runs it, ``mavdob sweep SPEC --workers N`` in a fresh interpreter: wall
+    and CPU (its workers included) from start to exit, imports and numba's start included."""
+    with tempfile.TemporaryDirectory() as tmp:
+        spec = Path(tmp) / "spec.toml"
+        spec.write_text(f'scenario = "paper"\nobservers = {json.dumps(list(OBSERVER_NAMES))}\nseed = 1\n'
+                        f"duration_s = {duration_s}\nsettle_time_s = {min(5.0, duration_s / 2)}\nsamples = {samples}\n"
+                        '[vary]\n"uncertainty.mass_factor" = [0.7, 1.3]\n"uncertainty.inertia_factor" = [0.7, 1.3]\n'
+                        '"disturbance.frequency_factor" = [0.8, 1.2]\n')
+        cmd = [sys.executable, "-m", "mavdob", "sweep", str(spec), "--workers", str(workers), "--out", tmp, "--no-plots",
+               "--no-progress", "--format", "csv"]
+        t0 = time.perf_counter()
+        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL)
+        _, status, usage = os.wait4(proc.pid, 0)
+        wall = time.perf_counter() - t0
+        if os.waitstatus_to_exitcode(status):
+            raise RuntimeError(f"{cmd} failed")
+    return {"wall_s": wall, "cpu_s": usage.ru_utime + usage.ru_stime}
 
 
 def bench_kernels(reps: int = 5) -> dict:
@@ -343,8 +407,10 @@ def main(argv=None) -> int:
         r = res["table2"] = bench_table2(args.reps)
         print(f"1. mavdob table2 --observers proposed (40 s at 1 kHz), one core, median of {r['runs']}, CPU (wall): "
               f"{r['command_cpu_s']:.2f} s ({r['command_wall_s']:.2f} s); imports alone {r['imports_cpu_s']:.2f} s "
-              f"({r['imports_wall_s']:.2f} s); beyond imports {r['beyond_imports_cpu_s']:.3f} s "
-              f"({r['beyond_imports_wall_s']:.3f} s); target {TARGET_TABLE2_S} s: {'met' if r['met'] else 'NOT met'}")
+              f"({r['imports_wall_s']:.2f} s) for its {r['modules']} modules; beyond imports "
+              f"{r['beyond_imports_cpu_s']:.3f} s ({r['beyond_imports_wall_s']:.3f} s); target {TARGET_TABLE2_S} s: "
+              f"{'met' if r['met'] else 'NOT met'}; against IMPORTS_OF_TABLE2 alone "
+              f"({r['listed_imports_cpu_s']:.2f} s) {r['beyond_listed_imports_cpu_s']:.3f} s")
         print("   inside: " + ", ".join(f"{k} {v:.3f}" for k, v in r["inside"].items()), flush=True)
     if "kernels" in parts:
         r = res["kernels"] = bench_kernels()
@@ -357,8 +423,13 @@ def main(argv=None) -> int:
               f"(target {TARGET_VEHICLE_STEPS_S:,}: {'met' if r['met'] else 'NOT met'}); "
               f"{r['vehicle_steps_per_cpu_s']:,.0f} per CPU-second; "
               f"{100 * r['diverged_fraction']:.0f} % of flights diverged")
+        cm = r["command"]
+        print(f"   as a command (mavdob sweep, imports and start included): {cm['wall_s']:.1f} s wall, {cm['cpu_s']:.1f} s "
+              f"CPU, {cm['vehicle_steps_per_s']:,.0f} vehicle-steps/s")
         print("   compiled loop alone, one core, CPU us per vehicle-step: "
-              + ", ".join(f"{o} {u:.2f}" for o, u in r["loop_us_per_step_one_core"].items()), flush=True)
+              + ", ".join(f"{o} {u:.2f}" for o, u in r["loop_us_per_step_one_core"].items()))
+        print(f"   a sample's set-up (noise and {r['observers']} vehicles), one core: {r['setup_ms_per_sample']:.1f} ms CPU",
+              flush=True)
     if "rotorpy" in parts:
         vehicles = args.sweep_samples * len(OBSERVER_NAMES)
         r = res["rotorpy"] = bench_rotorpy(args.sweep_duration, 1e-3, vehicles)

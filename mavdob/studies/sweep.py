@@ -280,16 +280,21 @@ def run_samples(spec: SweepSpec, indices) -> list[tuple]:
     indices.  Each sample's observers fly side by side in one compiled call, on one noise draw."""
     rows = []
     for i in indices:
-        values, noise_rng = spec.sample(i)
-        sc = spec.scenario(values)
-        noise = batch.draw_noise(noise_rng, sc.steps)
-        # noise_rng also seeds the sample's link delays (a [link_delay] scenario), alike for every observer
-        vehicles = [batch.Vehicle(sc, obs, noise_rng, noise=noise) for obs in spec.observers]
+        values, sc, noise, vehicles = sample_vehicles(spec, i)
         accs, steps, codes = batch.fly_vehicles(vehicles, noise[None], [0] * len(vehicles))
         g, j = divmod(i, spec.samples)
         for obs, acc, m, code in zip(spec.observers, accs, steps, codes):
             rows.append((i, g, j, *values.values(), *result_row(obs, acc, int(m), int(code), sc.dt_s)))
     return rows
+
+
+def sample_vehicles(spec: SweepSpec, i: int) -> tuple[dict, Scenario, np.ndarray, list[batch.Vehicle]]:
+    """Sample i's set-up: its varied values, its scenario, its sensor noise and one Vehicle per observer."""
+    values, noise_rng = spec.sample(i)
+    sc = spec.scenario(values)
+    noise = batch.draw_noise(noise_rng, sc.steps)
+    # noise_rng also seeds the sample's link delays (a [link_delay] scenario), alike for every observer
+    return values, sc, noise, [batch.Vehicle(sc, obs, noise_rng, noise=noise) for obs in spec.observers]
 
 
 def result_row(observer: str, acc: np.ndarray, steps: int, code: int, dt_s: float) -> tuple:
@@ -307,9 +312,18 @@ def columns(spec: SweepSpec) -> tuple[str, ...]:
     return (*ROW_KEYS, *(v.key for v in spec.vary), *RESULT_KEYS)
 
 
-def batches(spec: SweepSpec) -> list[list[int]]:
-    n, size = spec.total, spec.batch_size
-    return [list(range(a, min(a + size, n))) for a in range(0, n, size)]
+def batches(spec: SweepSpec, workers: int = 1) -> list[list[int]]:
+    """The tasks, runs of consecutive samples: ``batch_size`` long, and on more than one worker shorter
+    towards the end (guided self-scheduling: a task takes at most 1 / (2 workers) of the samples
+    left), down to single samples, so that no worker idles for a whole batch while another ends one
+    (at 4 samples x 8 observers x 10 s, one core stood idle for 0.7 s of a 4 s sweep).  The rows do
+    not depend on the cut (each sample is its own draw)."""
+    out, a, n = [], 0, spec.total
+    while a < n:
+        size = spec.batch_size if workers <= 1 else max(1, min(spec.batch_size, math.ceil((n - a) / (2 * workers))))
+        out.append(list(range(a, min(a + size, n))))
+        a += size
+    return out
 
 
 def run_sweep(spec: SweepSpec, workers: int = 1, scheduler: str | None = None, progress: bool = True) -> dict:
@@ -318,7 +332,7 @@ def run_sweep(spec: SweepSpec, workers: int = 1, scheduler: str | None = None, p
     Local processes (``workers``; 1 = this process), or the Dask cluster at ``scheduler``."""
     from tqdm import tqdm
 
-    work = batches(spec)
+    work = batches(spec, workers) if not scheduler else None
     bar = tqdm(total=spec.total, unit="sample", desc="sweep", disable=not progress, smoothing=0.1)
     done: dict[int, list[tuple]] = {}
     try:
@@ -331,8 +345,9 @@ def run_sweep(spec: SweepSpec, workers: int = 1, scheduler: str | None = None, p
     return {name: np.array([r[c] for r in rows]) for c, name in enumerate(columns(spec))}
 
 
-def _execute(spec: SweepSpec, work: list[list[int]], workers: int, scheduler: str | None):
-    """Yield (first sample index, rows) per batch as batches finish."""
+def _execute(spec: SweepSpec, work: list[list[int]] | None, workers: int, scheduler: str | None):
+    """Yield (first sample index, rows) per batch as batches finish (``work``: the batches; on a
+    cluster, cut for its number of worker threads)."""
     if scheduler:
         from distributed import Client, as_completed
 
@@ -342,6 +357,7 @@ def _execute(spec: SweepSpec, work: list[list[int]], workers: int, scheduler: st
             raise SchedulerUnreachable(f"no Dask scheduler answered at {scheduler} within {SCHEDULER_TIMEOUT_S:g} s"
                                        f" ({type(exc).__name__}: {exc})") from None
         with client:
+            work = batches(spec, max(1, sum(client.nthreads().values())))
             futures = client.map(run_samples, [spec] * len(work), work, pure=False)
             for fut in as_completed(futures):
                 rows = fut.result()
@@ -350,10 +366,15 @@ def _execute(spec: SweepSpec, work: list[list[int]], workers: int, scheduler: st
         for indices in work:
             yield indices[0], run_samples(spec, indices)
     else:
+        import multiprocessing
+        import sys
         from concurrent.futures import ProcessPoolExecutor, as_completed as completed
 
         _warm_up(spec)  # forked workers inherit the loaded kernels and the bank designs
-        with ProcessPoolExecutor(max_workers=workers) as pool:
+        # Forked, by name: Python 3.14 makes forkserver the default on Linux, whose workers would each
+        # import numpy, scipy and numba and load the kernels again (about 1 s of CPU each).
+        context = multiprocessing.get_context("fork") if sys.platform.startswith("linux") else None
+        with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
             futures = [pool.submit(run_samples, spec, indices) for indices in work]
             for fut in completed(futures):
                 rows = fut.result()
