@@ -36,13 +36,6 @@ def _floats3(v) -> tuple | list:
     return float(x), float(y), float(z)
 
 
-def flip_yz_floats(v) -> list[float]:
-    """``flip_yz`` as a list of Python floats: for the fields of a message, which take floats, where
-    an array product and a conversion of each element back cost more than the two negations."""
-    x, y, z = _floats3(v)
-    return [x, -y, -z]
-
-
 def _flip_yaw(psi_rad: float) -> float:
     """Yaw of FLU in NWU <-> of FRD in NED: wrap_pi(-psi), in [-pi, pi).  wrap_pi's formula on a
     Python float: the compiled wrap_pi costs more to call than to compute (this runs for every
@@ -77,6 +70,29 @@ def ned_state_to_nwu(roll: float, pitch: float, yaw: float, p: float, q: float, 
     position, NED velocity) in the paper's frames, in one array operation: slices [0:3]
     (euler_ned_to_nwu), [3:6], [6:9], [9:12] (flip_yz), the same numbers as those calls give."""
     return np.array((roll, -pitch, _flip_yaw(yaw), p, -q, -r, x, -y, -z, vx, -vy, -vz))
+
+
+@jit
+def euler_nwu_to_ned_of(phi: float, theta: float, psi: float) -> tuple:
+    """``euler_nwu_to_ned`` of three floats, for kernels: (phi, -theta, wrap_pi(-psi)), with
+    ``_flip_yaw``'s formula (numba's float % is Python's: the same numbers)."""
+    return phi, -theta, (math.pi - psi) % _TWO_PI - math.pi
+
+
+@jit
+def measurement_nwu_to_ned(f_flu, omega_flu, euler_nwu, pos_nwu, vel_nwu, out) -> None:
+    """A Measurement's five vectors in MAVLink's frames, in one call, written to out (15): specific
+    force FRD [0:3] and body rates FRD [3:6] (flip_yz), ZYX Euler angles of FRD in NED [6:9]
+    (euler_nwu_to_ned), position NED [9:12] and velocity NED [12:15] (flip_yz); units unchanged
+    (m/s^2, rad/s, rad, m, m/s).  Bit for bit what those functions give (negation is exact).  For
+    the simulator's encoders, which would otherwise convert each vector in Python on the way to
+    every sample's send."""
+    for i, v in enumerate((f_flu, omega_flu, pos_nwu, vel_nwu)):
+        j = 3 * i if i < 2 else 3 * i + 3
+        out[j] = v[0]
+        out[j + 1] = -v[1]
+        out[j + 2] = -v[2]
+    out[6], out[7], out[8] = euler_nwu_to_ned_of(euler_nwu[0], euler_nwu[1], euler_nwu[2])
 
 
 @jit

@@ -88,7 +88,7 @@ from mavdob.link.guard import DEFAULT_SIMULATOR_ALLOW, SIMULATOR, AllowList, Inb
 
 from .flight_record import FlightRecord
 from .incoming import Incoming
-from .outgoing import MSG_HIL_STATE_QUATERNION, TIME_ORIGIN_USEC, make_streams, sample_messages  # noqa: F401 (the id: tests)
+from .outgoing import MSG_HIL_STATE_QUATERNION, TIME_ORIGIN_USEC, make_streams, preload_kernels, sample_messages  # noqa: F401 (the id: tests)
 from .report import BridgeCounters, status_line, summary  # noqa: F401 (BridgeCounters: part of this module's interface)
 from .simulator import Simulator
 
@@ -160,6 +160,7 @@ class SimBridge(Incoming):
         self._setpoint = tuple(float(v) for v in self.scenario.reference.setpoint_m)
         self.streams = make_streams(options.gps_rate_hz, options.attitude_rate_hz, options.position_rate_hz,
                                     self.dt_us, px4=options.profile == "px4")
+        preload_kernels()
         self.counters = BridgeCounters()
         self.stop_requested = False
         self.status = "not started"

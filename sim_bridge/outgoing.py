@@ -9,17 +9,15 @@ attitude and position only.
 
 from __future__ import annotations
 
-import math
 from typing import Callable
 
 import numpy as np
 
-from mavdob.frames import euler_nwu_to_ned_floats
+from mavdob._jit import preload
+from mavdob.frames import measurement_nwu_to_ned
 from mavdob.link import codec
 
-from .sensors import isa_pressure_hpa, isa_temperature_c, magnetometer_frd_gauss, pressure_altitude_m
-
-ISA_GAS_CONSTANT_J_KG_K = 287.05  # J/(kg K), dry air (ISA)
+from .sensors import N_EXTRAS, hil_sensor_extras
 
 D = codec.DIALECT
 TIME_ORIGIN_USEC = 1  # time_usec of sample k is TIME_ORIGIN_USEC + k * dt_us: never 0 (bridge.py, "Time")
@@ -74,28 +72,12 @@ def heartbeat():
                                        D.MAV_STATE_ACTIVE, 3)
 
 
-def sensor_extras(state: np.ndarray, home: codec.GeoPoint) -> codec.SensorExtras:
-    """Magnetometer, barometer, temperature, airspeed: noise-free, from the true state (NWU/FLU:
-    position m, velocity m/s, Euler angles rad at state[0:3], [3:6], [6:9])."""
-    # Python floats, not numpy: this runs for every sample, on the lockstep chain between the
-    # answer's arrival and the next sample's send
-    _, _, z, vx, vy, vz, phi, theta, psi = state[:9].tolist()
-    altitude = home.alt_m + z  # NWU z is up
-    p_hpa = isa_pressure_hpa(altitude)
-    t_c = isa_temperature_c(altitude)
-    rho = p_hpa * 100.0 / (ISA_GAS_CONSTANT_J_KG_K * (t_c + 273.15))
-    # body x velocity in still air: (R^T v)[0] = R[:, 0] . v, R[:, 0] = (cos psi cos theta,
-    # sin psi cos theta, -sin theta) as frames.rotation_zyx has it
-    ct = math.cos(theta)
-    u_forward = math.cos(psi) * ct * vx + math.sin(psi) * ct * vy - math.sin(theta) * vz
-    return codec.SensorExtras(
-        mag_frd_gauss=magnetometer_frd_gauss(euler_nwu_to_ned_floats((phi, theta, psi))),
-        abs_pressure_hpa=p_hpa,
-        diff_pressure_hpa=0.5 * rho * u_forward * u_forward / 100.0,
-        pressure_alt_m=pressure_altitude_m(p_hpa),
-        temperature_c=t_c,
-        fields_updated=codec.HIL_SENSOR_ALL,  # every field is computed afresh each sample
-    )
+def sensor_extras(state: np.ndarray, home: codec.GeoPoint) -> list[float]:
+    """Magnetometer, barometer, temperature, airspeed: noise-free, from the true state (NWU/FLU,
+    see model.py), as ``codec.hil_sensor_of`` takes them (``sensors.hil_sensor_extras``, one call)."""
+    out = np.empty(N_EXTRAS)
+    hil_sensor_extras(state, home.alt_m, out)
+    return out.tolist()
 
 
 def sample_messages(streams: dict[int, Stream], k: int, t_usec: int, m, state: np.ndarray, home: codec.GeoPoint,
@@ -114,12 +96,22 @@ def sample_messages(streams: dict[int, Stream], k: int, t_usec: int, m, state: n
         if hil_state_alt == "ned-down":
             msg.alt = int(round(-1000.0 * float(m.pos_world_m[2])))  # NWU up -> NED down, mm
         out.append(msg)
+    # the frames of the messages below in one compiled call, their floats in one list
+    wire = codec.wire_values(m)
     if streams[MSG_ATTITUDE].due(k):
-        out.append(codec.encode_attitude(t_usec, m))
+        out.append(codec.attitude_of(t_usec, wire))
     if streams[MSG_LOCAL_POSITION_NED].due(k):
-        out.append(codec.encode_local_position_ned(t_usec, m))
-    out.append(codec.encode_hil_sensor(t_usec, m, sensor_extras(state, home)))
+        out.append(codec.local_position_ned_of(t_usec, wire))
+    # every field is computed afresh each sample
+    out.append(codec.hil_sensor_of(t_usec, wire, sensor_extras(state, home), codec.HIL_SENSOR_ALL))
     return out
+
+
+def preload_kernels() -> None:
+    """Load the kernels of ``sample_messages`` now, on throwaway arguments (see _jit.preload), as
+    Simulator does its own: the bridge's real-time clock starts before the first sample."""
+    preload(hil_sensor_extras, np.zeros(16), 0.0, np.empty(N_EXTRAS))
+    preload(measurement_nwu_to_ned, *(np.zeros(3) for _ in range(5)), np.empty(15))
 
 
 def set_interval(streams: dict[int, Stream], msg_id: int, interval_us: float, dt_us: int,

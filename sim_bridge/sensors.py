@@ -17,7 +17,7 @@ import numpy as np
 
 from mavdob._jit import jit
 from mavdob.config import NoiseSpec
-from mavdob.frames import flip_yz, rotation_zyx, rotation_zyx_of
+from mavdob.frames import euler_nwu_to_ned_of, flip_yz, rotation_zyx_of
 from mavdob.params import (
     EARTH_FIELD_NED_GAUSS,
     ISA_LAPSE_RATE_K_M,
@@ -78,24 +78,56 @@ def measurement(t_s: float, values: np.ndarray) -> Measurement:
     )
 
 
-def magnetometer_frd_gauss(euler_ned_rad) -> list[float]:
+ISA_GAS_CONSTANT_J_KG_K = 287.05  # J/(kg K), dry air (ISA)
+N_EXTRAS = 7  # hil_sensor_extras' values
+
+
+@jit
+def magnetometer_frd_of(phi_ned: float, theta_ned: float, psi_ned: float) -> tuple:
     """Earth's field (EARTH_FIELD_NED_GAUSS) seen in the FRD body of a vehicle with NED Euler
-    angles: R^T b, as Python floats (the simulator sends it with every sample)."""
-    R = rotation_zyx(*euler_ned_rad).tolist()  # FRD -> NED, same ZYX convention
+    angles: R^T b (gauss), R = rotation_zyx (FRD -> NED, the same ZYX convention), as three floats."""
+    r = rotation_zyx_of(phi_ned, theta_ned, psi_ned)
     bn, be, bd = EARTH_FIELD_NED_GAUSS
-    return [R[0][i] * bn + R[1][i] * be + R[2][i] * bd for i in range(3)]
+    return (r[0] * bn + r[3] * be + r[6] * bd, r[1] * bn + r[4] * be + r[7] * bd, r[2] * bn + r[5] * be + r[8] * bd)
 
 
+@jit
+def hil_sensor_extras(state, home_alt_m: float, out) -> None:
+    """HIL_SENSOR's noise-free fields of the true state (NWU/FLU: position m, velocity m/s, Euler
+    angles rad at state[0:3], [3:6], [6:9]), written to out (N_EXTRAS): the magnetometer in the FRD
+    body [0:3] (gauss), absolute pressure [3] (hPa, ISA at home_alt_m + z), differential pressure [4]
+    (hPa, the dynamic pressure of the forward body velocity in still air), pressure altitude [5] (m)
+    and temperature [6] (degC).  One call: the simulator sends them with every sample."""
+    altitude = home_alt_m + state[2]  # NWU z is up
+    p_hpa = isa_pressure_hpa(altitude)
+    t_c = isa_temperature_c(altitude)
+    rho = p_hpa * 100.0 / (ISA_GAS_CONSTANT_J_KG_K * (t_c + 273.15))
+    phi, theta, psi = state[6], state[7], state[8]
+    # body x velocity in still air: (R^T v)[0] = R[:, 0] . v, R[:, 0] = (cos psi cos theta,
+    # sin psi cos theta, -sin theta) as frames.rotation_zyx has it
+    ct = math.cos(theta)
+    u_forward = math.cos(psi) * ct * state[3] + math.sin(psi) * ct * state[4] - math.sin(theta) * state[5]
+    phi_ned, theta_ned, psi_ned = euler_nwu_to_ned_of(phi, theta, psi)
+    out[0], out[1], out[2] = magnetometer_frd_of(phi_ned, theta_ned, psi_ned)
+    out[3] = p_hpa
+    out[4] = 0.5 * rho * u_forward * u_forward / 100.0
+    out[5] = pressure_altitude_m(p_hpa)
+    out[6] = t_c
+
+
+@jit
 def isa_pressure_hpa(altitude_m: float) -> float:
     """International Standard Atmosphere pressure (hPa) at a geometric altitude (troposphere)."""
     t = ISA_SEA_LEVEL_TEMPERATURE_K - ISA_LAPSE_RATE_K_M * altitude_m
     return ISA_SEA_LEVEL_PRESSURE_HPA * (t / ISA_SEA_LEVEL_TEMPERATURE_K) ** 5.25588
 
 
+@jit
 def isa_temperature_c(altitude_m: float) -> float:
     return ISA_SEA_LEVEL_TEMPERATURE_K - ISA_LAPSE_RATE_K_M * altitude_m - 273.15
 
 
+@jit
 def pressure_altitude_m(pressure_hpa: float) -> float:
     """Inverse of ``isa_pressure_hpa``."""
     return ISA_SEA_LEVEL_TEMPERATURE_K / ISA_LAPSE_RATE_K_M * (
@@ -103,4 +135,4 @@ def pressure_altitude_m(pressure_hpa: float) -> float:
     )
 
 
-__all__ = ["SensorModel", "magnetometer_frd_gauss", "isa_pressure_hpa", "isa_temperature_c", "pressure_altitude_m", "flip_yz", "math"]
+__all__ = ["SensorModel", "hil_sensor_extras", "isa_pressure_hpa", "isa_temperature_c", "pressure_altitude_m", "flip_yz", "math"]

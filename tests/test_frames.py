@@ -9,8 +9,8 @@ from mavdob.frames import (
     euler_nwu_to_ned,
     euler_nwu_to_ned_floats,
     flip_yz,
-    flip_yz_floats,
     flip_yz_pair,
+    measurement_nwu_to_ned,
     ned_state_to_nwu,
     quaternion_from_euler,
     rotation_zyx,
@@ -71,15 +71,20 @@ def test_one_array_conversions_give_the_numbers_of_flip_yz_and_euler_ned_to_nwu(
             np.testing.assert_array_equal(state[k:k + 3], flip_yz(v[k:k + 3]))
 
 
-def test_the_encoders_float_conversions_give_the_numbers_of_flip_yz_and_euler_nwu_to_ned():
-    """The simulator's encoders convert on Python floats (flip_yz_floats, euler_nwu_to_ned_floats):
-    bit for bit what the array functions give, and back through euler_ned_to_nwu to the angles."""
+def test_the_encoders_one_call_conversion_gives_the_numbers_of_flip_yz_and_euler_nwu_to_ned():
+    """The simulator's encoders convert a Measurement's five vectors in one compiled call
+    (measurement_nwu_to_ned): bit for bit what the array functions give, also at the yaw wrap's
+    edges (+-pi, +-0), and back through euler_ned_to_nwu to the angles."""
     rng = np.random.default_rng(4)
-    for _ in range(300):
-        v = rng.normal(size=3) * 10
-        assert flip_yz_floats(v) == list(flip_yz(v))
-        euler = np.array([rng.uniform(-1.5, 1.5), rng.uniform(-1.5, 1.5), rng.uniform(-np.pi, np.pi)])
-        ned = euler_nwu_to_ned_floats(euler)
-        assert all(type(a) is float for a in ned)
-        np.testing.assert_array_equal(ned, euler_nwu_to_ned(euler))
-        np.testing.assert_allclose(euler_ned_to_nwu(np.array(ned)), euler, rtol=0, atol=1e-15)
+    yaws = list(rng.uniform(-4.0, 4.0, 300)) + [np.pi, -np.pi, 0.0, -0.0, 3 * np.pi, np.nextafter(np.pi, 0), 1e-300]
+    for psi in yaws:
+        f, w, p, v = (rng.normal(size=3) * 10 for _ in range(4))
+        euler = np.array([rng.uniform(-1.5, 1.5), rng.uniform(-1.5, 1.5), psi])
+        out = np.empty(15)
+        measurement_nwu_to_ned(f, w, euler, p, v, out)
+        want = np.concatenate([flip_yz(f), flip_yz(w), euler_nwu_to_ned(euler), flip_yz(p), flip_yz(v)])
+        assert out.tobytes() == want.tobytes(), psi  # bit for bit, the sign of a zero included
+        assert euler_nwu_to_ned_floats(euler) == tuple(out[6:9].tolist())
+        if abs(psi) < 3.14:  # [-pi, pi) wraps the angles next to +pi to -pi
+            np.testing.assert_allclose(euler_ned_to_nwu(out[6:9]), euler, rtol=0, atol=4 * np.spacing(np.pi))
+

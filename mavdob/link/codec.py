@@ -45,9 +45,8 @@ from mavdob.frames import (
     euler_from_quaternion,
     euler_ned_to_nwu,
     euler_nwu_to_ned,
-    euler_nwu_to_ned_floats,
     flip_yz,
-    flip_yz_floats,
+    measurement_nwu_to_ned,
     flip_yz_pair,
     ned_state_to_nwu,
     quaternion_from_euler,
@@ -215,22 +214,36 @@ class SensorExtras:
     fields_updated: int = HIL_SENSOR_ACCEL | HIL_SENSOR_GYRO
 
 
-def encode_hil_sensor(time_usec: int, m: Measurement, extras: SensorExtras) -> mavlink2.MAVLink_hil_sensor_message:
-    """HIL_SENSOR: accelerometer (specific force) and gyro of ``m`` turned FLU -> FRD, plus ``extras``."""
-    # Python floats throughout (frames.*_floats): the simulator builds this for every sample
-    fx, fy, fz = flip_yz_floats(m.specific_force_body_m_s2)
-    wx, wy, wz = flip_yz_floats(m.omega_body_rad_s)
-    mx, my, mz = np.asarray(extras.mag_frd_gauss, dtype=float).tolist()
+def wire_values(m: Measurement) -> list[float]:
+    """``m``'s 15 values in MAVLink's frames (``frames.measurement_nwu_to_ned``, one compiled call),
+    as Python floats, the layout ``hil_sensor_of``, ``attitude_of`` and ``local_position_ned_of``
+    read: specific force FRD m/s^2 [0:3], body rates FRD rad/s [3:6], Euler angles of FRD in NED
+    rad [6:9], position NED m [9:12], velocity NED m/s [12:15]."""
+    out = np.empty(15)
+    measurement_nwu_to_ned(_f64(m.specific_force_body_m_s2), _f64(m.omega_body_rad_s), _f64(m.euler_rad),
+                           _f64(m.pos_world_m), _f64(m.vel_world_m_s), out)
+    return out.tolist()
+
+
+def _f64(v) -> np.ndarray:
+    return np.asarray(v, dtype=np.float64)
+
+
+def hil_sensor_of(time_usec: int, wire: list, extras: list, fields_updated: int) -> mavlink2.MAVLink_hil_sensor_message:
+    """HIL_SENSOR of ``wire_values``' accelerometer and gyro and ``extras`` = [xmag, ymag, zmag (FRD,
+    gauss), abs_pressure, diff_pressure (hPa), pressure_alt (m), temperature (degC)]."""
     return mavlink2.MAVLink_hil_sensor_message(
-        int(time_usec),
-        fx, fy, fz,
-        wx, wy, wz,
-        mx, my, mz,
-        float(extras.abs_pressure_hpa), float(extras.diff_pressure_hpa),
-        float(extras.pressure_alt_m), float(extras.temperature_c),
-        int(extras.fields_updated),
+        time_usec, wire[0], wire[1], wire[2], wire[3], wire[4], wire[5], *extras, fields_updated,
         0,  # id 0: the primary IMU, the one PX4 runs its lockstep on
     )
+
+
+def encode_hil_sensor(time_usec: int, m: Measurement, extras: SensorExtras) -> mavlink2.MAVLink_hil_sensor_message:
+    """HIL_SENSOR: accelerometer (specific force) and gyro of ``m`` turned FLU -> FRD, plus ``extras``."""
+    mx, my, mz = np.asarray(extras.mag_frd_gauss, dtype=float).tolist()
+    return hil_sensor_of(int(time_usec), wire_values(m),
+                         [mx, my, mz, float(extras.abs_pressure_hpa), float(extras.diff_pressure_hpa),
+                          float(extras.pressure_alt_m), float(extras.temperature_c)], int(extras.fields_updated))
 
 
 @dataclass
@@ -281,11 +294,16 @@ class StateSample:
     specific_force_flu_m_s2: np.ndarray | None = None
 
 
+def attitude_of(time_usec: int, wire: list) -> mavlink2.MAVLink_attitude_message:
+    """ATTITUDE of ``wire_values``: ZYX Euler angles of FRD in NED and FRD body rates;
+    time_boot_ms = time_usec // 1000."""
+    return mavlink2.MAVLink_attitude_message((time_usec // 1000) & 0xFFFFFFFF, wire[6], wire[7], wire[8],
+                                             wire[3], wire[4], wire[5])
+
+
 def encode_attitude(time_usec: int, m: Measurement) -> mavlink2.MAVLink_attitude_message:
-    """ATTITUDE: ZYX Euler angles of FRD in NED and FRD body rates; time_boot_ms = time_usec // 1000."""
-    e = euler_nwu_to_ned_floats(m.euler_rad)
-    w = flip_yz_floats(m.omega_body_rad_s)
-    return mavlink2.MAVLink_attitude_message((int(time_usec) // 1000) & 0xFFFFFFFF, *e, *w)
+    """ATTITUDE of a Measurement (``attitude_of``)."""
+    return attitude_of(int(time_usec), wire_values(m))
 
 
 def decode_attitude(msg) -> tuple[np.ndarray, np.ndarray]:
@@ -293,11 +311,14 @@ def decode_attitude(msg) -> tuple[np.ndarray, np.ndarray]:
     return euler_ned_to_nwu((msg.roll, msg.pitch, msg.yaw)), flip_yz((msg.rollspeed, msg.pitchspeed, msg.yawspeed))
 
 
+def local_position_ned_of(time_usec: int, wire: list) -> mavlink2.MAVLink_local_position_ned_message:
+    """LOCAL_POSITION_NED of ``wire_values``: NED position and velocity (origin = the NWU origin)."""
+    return mavlink2.MAVLink_local_position_ned_message((time_usec // 1000) & 0xFFFFFFFF, *wire[9:15])
+
+
 def encode_local_position_ned(time_usec: int, m: Measurement) -> mavlink2.MAVLink_local_position_ned_message:
-    """LOCAL_POSITION_NED: position and velocity of ``m`` turned NWU -> NED (origin = the NWU origin)."""
-    p = flip_yz_floats(m.pos_world_m)
-    v = flip_yz_floats(m.vel_world_m_s)
-    return mavlink2.MAVLink_local_position_ned_message((int(time_usec) // 1000) & 0xFFFFFFFF, *p, *v)
+    """LOCAL_POSITION_NED of a Measurement: position and velocity NWU -> NED (``local_position_ned_of``)."""
+    return local_position_ned_of(int(time_usec), wire_values(m))
 
 
 def decode_local_position_ned(msg) -> tuple[np.ndarray, np.ndarray]:
@@ -456,6 +477,10 @@ __all__ = [
     "encode_hil_sensor",
     "encode_hil_state_quaternion",
     "encode_local_position_ned",
+    "attitude_of",
+    "hil_sensor_of",
+    "local_position_ned_of",
+    "wire_values",
     "geodetic_to_ned",
     "home_from_hil_state",
     "measurement_from",
