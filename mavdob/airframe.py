@@ -127,12 +127,16 @@ def omega_from_control(control, vehicle: VehicleParams) -> np.ndarray:
     if am.map == "speed-linear":
         w0 = am.omega_offset_rad_s
         span = w_max - w0
-        c = np.asarray(control, dtype=float)
-        if c.ndim == 1:
-            # one command (the simulator decodes one per answer): the same arithmetic on Python
-            # floats, at a third of the cost of numpy's on 4 elements
-            return np.array([w0 + min(max(x, lo), hi) * span for x in c.tolist()])
-        return w0 + _clip(c, lo, hi) * span
+        if type(control) is list:  # a decoded HIL_ACTUATOR_CONTROLS' floats: no array on the way in
+            values = control
+        else:
+            c = np.asarray(control, dtype=float)
+            if c.ndim != 1:
+                return w0 + _clip(c, lo, hi) * span
+            values = c.tolist()
+        # one command (the simulator decodes one per answer): the same arithmetic on Python
+        # floats, at a third of the cost of numpy's on 4 elements
+        return np.array([w0 + min(max(x, lo), hi) * span for x in values])
     return w_max * np.sqrt(_thrust_fraction(_clip(control, lo, hi), am))
 
 

@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
@@ -164,7 +164,7 @@ class ActuatorCommand:
     omega_rad_s: np.ndarray
     armed: bool
     lockstep: bool
-    controls: np.ndarray = field(default_factory=lambda: np.zeros(N_CONTROLS))
+    controls: Sequence[float] = (0.0,) * N_CONTROLS  # the 16 controls as received (float32 values)
 
 
 def encode_actuator_controls(
@@ -183,14 +183,10 @@ _UNUSED_CONTROLS = [0.0] * (N_CONTROLS - 4)  # controls[4:16]: no actuator of ou
 def decode_actuator_controls(msg, vehicle: VehicleParams) -> ActuatorCommand:
     """HIL_ACTUATOR_CONTROLS -> rotor speeds (rad/s).  A message without MAV_MODE_FLAG_SAFETY_ARMED
     is decoded with ``armed = False``; what that does to the rotors is the simulator's business."""
-    controls = np.array(msg.controls, dtype=float)
-    return ActuatorCommand(
-        time_usec=int(msg.time_usec),
-        omega_rad_s=control_to_omega(controls[0:4], vehicle),
-        armed=bool(msg.mode & MAV_MODE_FLAG_SAFETY_ARMED),
-        lockstep=bool(msg.flags & HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP),
-        controls=controls,
-    )
+    controls = msg.controls  # Python floats, as pymavlink unpacked them: read without an array
+    return ActuatorCommand(int(msg.time_usec), control_to_omega(list(controls[0:4]), vehicle),
+                           bool(msg.mode & MAV_MODE_FLAG_SAFETY_ARMED),
+                           bool(msg.flags & HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP), controls)
 
 
 # --------------------------------------------------------------------------------------------
