@@ -135,8 +135,9 @@ def omega_from_control(control, vehicle: VehicleParams) -> np.ndarray:
                 return w0 + _clip(c, lo, hi) * span
             values = c.tolist()
         # one command (the simulator decodes one per answer): the same arithmetic on Python
-        # floats, at a third of the cost of numpy's on 4 elements
-        return np.array([w0 + min(max(x, lo), hi) * span for x in values])
+        # floats, at a third of the cost of numpy's on 4 elements; the clip as comparisons, which
+        # cost a tenth of min(max()) calls and give the same (a NaN fails both and stays NaN)
+        return np.array([w0 + (lo if x < lo else hi if x > hi else x) * span for x in values])
     return w_max * np.sqrt(_thrust_fraction(_clip(control, lo, hi), am))
 
 

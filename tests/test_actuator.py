@@ -139,3 +139,18 @@ def test_the_answers_control_list_is_control_from_omega_bit_for_bit(name):
     msg = codec.encode_actuator_controls(1, w, v)
     np.testing.assert_array_equal(np.array(msg.controls[:4]), airframe.control_from_omega(w, v))
     assert list(msg.controls[4:]) == [0.0] * 12
+
+
+def test_one_decoded_command_clips_like_numpy_and_keeps_a_nan():
+    """The simulator's decode of one HIL_ACTUATOR_CONTROLS (a list of floats, clipped by
+    comparisons) gives what the array path (np.minimum(np.maximum())) gives: commands beyond
+    control_range go to its ends, a NaN stays NaN (the guard drops it before; the decode must
+    not turn it into a speed)."""
+    v = _vehicle(MAPS["speed-linear offset"])
+    lo, hi = airframe.control_range(v)
+    c = [lo - 0.5, lo, 0.3, hi, hi + 2.0, -0.0, float("nan")]
+    one = airframe.omega_from_control(c, v)
+    many = airframe.omega_from_control(np.array([c, c]), v)  # 2-D: numpy's clip
+    np.testing.assert_array_equal(one, many[0])
+    assert one[4] == v.omega_max_rad_s
+    assert one[0] == one[1] and one[4] == one[3] and np.isnan(one[6])

@@ -75,6 +75,7 @@ SIM_CASES = {
     "nan_control": (lambda h, t: _sim_answer(h, t, controls=_controls(float("nan"))), G.NOT_FINITE, 1),
     "inf_control": (lambda h, t: _sim_answer(h, t, controls=_controls(float("-inf"))), G.NOT_FINITE, 1),
     "control_1e30": (lambda h, t: _sim_answer(h, t, controls=_controls(1e30)), G.ABSURD_VALUE, 1),
+    "control_below_minus_1": (lambda h, t: _sim_answer(h, t, controls=_controls(-1.5)), G.ABSURD_VALUE, 1),
     "reply_to_a_sample_never_sent": (lambda h, t: [h.answer(t + 10 * h.dt_us)], G.UNEXPECTED_REPLY, 1),
     "reply_to_no_sample_time": (lambda h, t: [h.answer(t + 1)], G.UNEXPECTED_REPLY, 1),
 }

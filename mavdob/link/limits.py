@@ -144,7 +144,8 @@ def _v_actuators(g: Any, m) -> str | None:
     controls = m.controls
     if not _finite(*controls):
         return NOT_FINITE
-    if _max_abs(*controls) > CONTROL_MAX:
+    # finite: the largest and the smallest bound |c| (two C loops, not an abs call for each of 16)
+    if max(controls) > CONTROL_MAX or min(controls) < -CONTROL_MAX:
         return ABSURD_VALUE
     if g.profile.replies and g.reply_expected is not None and not g.reply_expected(int(m.time_usec)):
         return UNEXPECTED_REPLY
