@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Where the simulator's lockstep step goes: the path from the answer's arrival to the next sendto.
 
-  python tools/trace_sim_path.py [--duration 5] [--unsigned] [--scenario paper] [--observer proposed]
+  python tools/trace_sim_path.py [--duration 5] [--unsigned] [--cpu] [--scenario paper] [--observer proposed]
 
 Starts ``mavdob controller`` (udpin, as shipped, signed unless --unsigned) and runs ``mavdob-sim``'s
 ``main`` in this process with time stamps (``time.perf_counter_ns``) taken at the points below, by
@@ -18,6 +18,11 @@ after the first answer:
             CRC and signing of each message) is timed inside the send
   sent      ``conn.write`` returns
   idle      the next ``select`` is called: the simulator has nothing left to do before the answer
+
+``--cpu``: the stamps are this thread's CPU time (``time.thread_time_ns``, a system call each, about
+0.5 µs) instead of the wall clock, so that a segment does not count the time the process was
+scheduled out: on a loaded machine the wall-clock segments mostly measure the other processes.
+(Waiting in select costs no CPU time: with --cpu the "write -> sent" segment is the send's own cost.)
 
 Prints medians (and p90) per segment in µs.  "path" = write - ready: what the controller waits for
 on the simulator's side of the chain; "python" = path - decode - pack: the Python the issue asks to
@@ -43,6 +48,9 @@ import numpy as np  # noqa: E402
 POINTS = ("ready", "fed", "stepped", "measured", "built", "write", "sent", "idle")
 
 
+CLOCK = time.perf_counter_ns  # --cpu: time.thread_time_ns
+
+
 class Trace:
     """Per-step time stamps (ns) and the decode / pack time summed within each step."""
 
@@ -55,7 +63,7 @@ class Trace:
 
     def mark(self, point: str) -> None:
         if self.k <= self.n:
-            self.t[point][self.k] = time.perf_counter_ns()
+            self.t[point][self.k] = CLOCK()
 
 
 def install(trace: Trace) -> None:
@@ -65,7 +73,7 @@ def install(trace: Trace) -> None:
     from mavdob.link import connection
     from sim_bridge import bridge, simulator
 
-    clock = time.perf_counter_ns
+    clock = CLOCK
 
     class Select:  # connection.select, as seen by Receiver._read
         @staticmethod
@@ -166,7 +174,11 @@ def main() -> int:
     ap.add_argument("--scenario", default="paper")
     ap.add_argument("--observer", default="proposed")
     ap.add_argument("--unsigned", action="store_true")
+    ap.add_argument("--cpu", action="store_true", help="stamp with this thread's CPU time, not the wall clock")
     a = ap.parse_args()
+    if a.cpu:
+        global CLOCK
+        CLOCK = time.thread_time_ns
     work = Path(tempfile.mkdtemp(prefix="trace-sim-"))
     port = free_udp_port()
     key_args = []
@@ -190,7 +202,7 @@ def main() -> int:
     finally:
         stop_process(ctl, 10.0)
     print(f"load average {os.getloadavg()[0]:.2f}; {'unsigned' if a.unsigned else 'signed'}; sim exit {code}; "
-          f"{trace.k} steps traced")
+          f"{trace.k} steps traced; {'thread CPU time' if a.cpu else 'wall clock'}")
     print("\n".join(report(trace, skip=50)))
     return 0
 
