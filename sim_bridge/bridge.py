@@ -161,6 +161,10 @@ class SimBridge(Incoming):
         self.streams = make_streams(options.gps_rate_hz, options.attitude_rate_hz, options.position_rate_hz,
                                     self.dt_us, px4=options.profile == "px4")
         preload_kernels()
+        # run's three messages of every sample, filled again each sample (outgoing.sample_messages)
+        # rather than constructed: a sample's bundle is packed (send_frames, and every re-send of
+        # it) and its bytes recorded (the --tlog hook writes them at once) before the next is built
+        self._kept: dict = {}
         self.counters = BridgeCounters()
         self.stop_requested = False
         self.status = "not started"
@@ -217,10 +221,12 @@ class SimBridge(Incoming):
             kind = msg.get_type()
             sent[kind] = sent.get(kind, 0) + 1
 
-    def sample_messages(self, k: int, m) -> list:
-        """The messages of sample k, in sending order: HIL_SENSOR last (``outgoing.sample_messages``)."""
+    def sample_messages(self, k: int, m, kept: dict | None = None) -> list:
+        """The messages of sample k, in sending order: HIL_SENSOR last (``outgoing.sample_messages``).
+        ``kept`` (run's): the ATTITUDE, LOCAL_POSITION_NED and HIL_SENSOR objects of the sample
+        before, filled again; without it (an in-process caller that keeps messages), new ones."""
         return sample_messages(self.streams, k, self.time_usec(k), m, self.sim.state, self.options.home,
-                               self.scenario.noise.position_std_m, self.scenario.peer.hil_state_alt)
+                               self.scenario.noise.position_std_m, self.scenario.peer.hil_state_alt, kept)
 
     def _poll(self, timeout_s: float):
         """Every read goes through here: the guard's clock duties, the status line, the
@@ -389,7 +395,7 @@ class SimBridge(Incoming):
                 self.current_usec = self.time_usec(k)
                 self.fresh = None
                 m = self.sim.measure()
-                bundle = self.sample_messages(k, m)
+                bundle = self.sample_messages(k, m, self._kept)
                 self.max_sent_k = k
                 self._send_sample(bundle)
                 self._after_send(k)  # after the send: it overlaps with the controller's work

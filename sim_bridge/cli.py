@@ -139,15 +139,19 @@ def load_simulator_kernels(scenario) -> float:
 
     A throwaway ``Simulator`` preloads the ones it calls (``simulator.sample`` and ``advance``,
     ``disturbances.periodic``); importing ``mavdob.frames`` loads the codec's (``rotation_zyx``,
-    ``wrap_pi``).  Its own generator: the flight's noise draws are untouched."""
+    ``wrap_pi``); ``outgoing.preload_kernels`` those of the messages of every sample
+    (``frames.measurement_nwu_to_ned``, ``sensors.hil_sensor_extras``).  Its own generator: the
+    flight's noise draws are untouched."""
     import time
 
     import numpy as np
 
     start = time.perf_counter()
+    from .outgoing import preload_kernels
     from .simulator import Simulator
 
     Simulator(scenario, np.random.default_rng(0))
+    preload_kernels()
     return time.perf_counter() - start
 
 

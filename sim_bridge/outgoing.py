@@ -81,10 +81,14 @@ def sensor_extras(state: np.ndarray, home: codec.GeoPoint) -> list[float]:
 
 
 def sample_messages(streams: dict[int, Stream], k: int, t_usec: int, m, state: np.ndarray, home: codec.GeoPoint,
-                    position_std_m: float, hil_state_alt: str = "msl") -> list:
+                    position_std_m: float, hil_state_alt: str = "msl", kept: dict | None = None) -> list:
     """The messages of sample k (sent at ``t_usec``; ``m`` its Measurement, ``state`` the true
     state), in sending order: HIL_SENSOR last.  ``hil_state_alt`` "ned-down": HIL_STATE_QUATERNION.alt
-    holds 1000 x the NED down coordinate, as jMAVSim fills it (``config.PeerSpec``), not mm MSL."""
+    holds 1000 x the NED down coordinate, as jMAVSim fills it (``config.PeerSpec``), not mm MSL.
+    ``kept``: message id -> the message object of the last call, filled again instead of a new one
+    for the three messages of every sample (``codec.attitude_of``); the caller packs (or copies)
+    a sample's messages before it asks for the next one's."""
+    kept = {} if kept is None else kept
     out = []
     if streams[MSG_HEARTBEAT].due(k):
         out.append(heartbeat())
@@ -99,11 +103,15 @@ def sample_messages(streams: dict[int, Stream], k: int, t_usec: int, m, state: n
     # the frames of the messages below in one compiled call, their floats in one list
     wire = codec.wire_values(m)
     if streams[MSG_ATTITUDE].due(k):
-        out.append(codec.attitude_of(t_usec, wire))
+        msg = kept[MSG_ATTITUDE] = codec.attitude_of(t_usec, wire, kept.get(MSG_ATTITUDE))
+        out.append(msg)
     if streams[MSG_LOCAL_POSITION_NED].due(k):
-        out.append(codec.local_position_ned_of(t_usec, wire))
+        msg = kept[MSG_LOCAL_POSITION_NED] = codec.local_position_ned_of(t_usec, wire, kept.get(MSG_LOCAL_POSITION_NED))
+        out.append(msg)
     # every field is computed afresh each sample
-    out.append(codec.hil_sensor_of(t_usec, wire, sensor_extras(state, home), codec.HIL_SENSOR_ALL))
+    msg = kept[MSG_HIL_SENSOR] = codec.hil_sensor_of(t_usec, wire, sensor_extras(state, home), codec.HIL_SENSOR_ALL,
+                                                     kept.get(MSG_HIL_SENSOR))
+    out.append(msg)
     return out
 
 

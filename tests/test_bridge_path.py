@@ -57,7 +57,8 @@ def _fly(tmp_path, key: bytes):
     thread = threading.Thread(target=lambda: result.setdefault("code", bridge.run()), daemon=True)
     tx, rx = packer(1, 1, key, link_id=CONTROLLER_LINK_ID), parser(key)
     hover = scen.vehicle.hover_omega_rad_s()
-    sensors, answers, frames, datagrams = {}, {}, [], []
+    sensors, answers, frames, datagrams, state_msgs = {}, {}, [], [], {}
+    bridge.state_msgs = state_msgs  # ATTITUDE and LOCAL_POSITION_NED by (type, time_boot_ms), for the test
     thread.start()
     try:
         deadline = time.monotonic() + 60.0
@@ -68,6 +69,8 @@ def _fly(tmp_path, key: bytes):
             datagrams.append((time.time(), [_signed_at(m) for m in parse_all(parser(key), data)]))
             for m in parse_all(rx, data):
                 frames.append(bytes(m.get_msgbuf()))
+                if m.get_type() in ("ATTITUDE", "LOCAL_POSITION_NED"):
+                    state_msgs[(m.get_type(), m.time_boot_ms)] = m
                 if m.get_type() != "HIL_SENSOR":
                     continue
                 k = (m.time_usec - 1) // bridge.dt_us
@@ -103,10 +106,17 @@ def test_samples_records_counters_and_tlog_survive_the_work_moved_after_the_send
     assert all(len(v) == STEPS for k, v in rec.items() if k not in ("dt_us", "seed", "setpoint_nwu"))
     for k in range(STEPS):
         state = ref.sim.state.copy()
-        want = ref.sample_messages(k, ref.sim.measure())[-1]
+        ref_msgs = ref.sample_messages(k, ref.sim.measure())
+        want = ref_msgs[-1]
         got = sensors[k]
         for name in ("xacc", "yacc", "zacc", "xgyro", "ygyro", "zgyro", "xmag", "abs_pressure"):
             assert np.float32(getattr(got, name)) == np.float32(getattr(want, name)), (k, name)
+        # the ATTITUDE and LOCAL_POSITION_NED objects run fills again every sample carry this sample's values
+        for want in ref_msgs[:-1]:
+            if want.get_type() in ("ATTITUDE", "LOCAL_POSITION_NED"):
+                got = bridge.state_msgs[(want.get_type(), want.time_boot_ms)]
+                assert [np.float32(getattr(got, f)) for f in want.get_fieldnames()] == \
+                    [np.float32(getattr(want, f)) for f in want.get_fieldnames()], (k, want.get_type())
         np.testing.assert_array_equal(rec["pos_nwu"][k], state[0:3])
         np.testing.assert_array_equal(rec["euler_nwu"][k], state[6:9])
         (answer,) = parse_all(decoder, answers[k])

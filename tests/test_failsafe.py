@@ -541,6 +541,7 @@ def test_each_process_loads_every_kernel_it_calls_before_it_is_ready():
     ctl, sim = got["controller"], got["simulator"]
     assert ctl["failsafe_samples"] > 0 and ctl["propagated"] > 0  # the flight went through both
     assert {"mavdob.control.core.core_step", "mavdob.control.mixer.mix", "mavdob.control.laws.euler_rates"} <= set(ctl["before"])
-    assert not [k for k in ctl["new"] if not k.startswith("sim_bridge.")], ctl["new"]  # the simulator's are not its own
+    # the simulator's (those its loader loads) are not the controller's own
+    assert not [k for k in ctl["new"] if not k.startswith("sim_bridge.") and k not in sim["before"]], ctl["new"]
     assert {"sim_bridge.simulator.sample", "sim_bridge.simulator.advance"} <= set(sim["before"])
     assert not [k for k in sim["new"] if k.startswith(("sim_bridge.", "mavdob.frames"))], sim["new"]

@@ -225,13 +225,18 @@ def _f64(v) -> np.ndarray:
     return np.asarray(v, dtype=np.float64)
 
 
-def hil_sensor_of(time_usec: int, wire: list, extras: list, fields_updated: int) -> mavlink2.MAVLink_hil_sensor_message:
+def hil_sensor_of(time_usec: int, wire: list, extras: list, fields_updated: int,
+                  msg: mavlink2.MAVLink_hil_sensor_message | None = None) -> mavlink2.MAVLink_hil_sensor_message:
     """HIL_SENSOR of ``wire_values``' accelerometer and gyro and ``extras`` = [xmag, ymag, zmag (FRD,
-    gauss), abs_pressure, diff_pressure (hPa), pressure_alt (m), temperature (degC)]."""
-    return mavlink2.MAVLink_hil_sensor_message(
-        time_usec, wire[0], wire[1], wire[2], wire[3], wire[4], wire[5], *extras, fields_updated,
-        0,  # id 0: the primary IMU, the one PX4 runs its lockstep on
-    )
+    gauss), abs_pressure, diff_pressure (hPa), pressure_alt (m), temperature (degC)].  ``msg``: a
+    HIL_SENSOR to fill instead of a new one (see ``attitude_of``)."""
+    if msg is None:
+        msg = mavlink2.MAVLink_hil_sensor_message(0, *(0.0,) * 13, 0, 0)  # id 0: the primary IMU, PX4's lockstep one
+    msg.time_usec = time_usec
+    msg.xacc, msg.yacc, msg.zacc, msg.xgyro, msg.ygyro, msg.zgyro = wire[0], wire[1], wire[2], wire[3], wire[4], wire[5]
+    msg.xmag, msg.ymag, msg.zmag, msg.abs_pressure, msg.diff_pressure, msg.pressure_alt, msg.temperature = extras
+    msg.fields_updated = fields_updated
+    return msg
 
 
 def encode_hil_sensor(time_usec: int, m: Measurement, extras: SensorExtras) -> mavlink2.MAVLink_hil_sensor_message:
@@ -290,11 +295,17 @@ class StateSample:
     specific_force_flu_m_s2: np.ndarray | None = None
 
 
-def attitude_of(time_usec: int, wire: list) -> mavlink2.MAVLink_attitude_message:
+def attitude_of(time_usec: int, wire: list, msg: mavlink2.MAVLink_attitude_message | None = None
+                ) -> mavlink2.MAVLink_attitude_message:
     """ATTITUDE of ``wire_values``: ZYX Euler angles of FRD in NED and FRD body rates;
-    time_boot_ms = time_usec // 1000."""
-    return mavlink2.MAVLink_attitude_message((time_usec // 1000) & 0xFFFFFFFF, wire[6], wire[7], wire[8],
-                                             wire[3], wire[4], wire[5])
+    time_boot_ms = time_usec // 1000.  ``msg``: an ATTITUDE to fill instead of a new one: pymavlink's
+    pack reads the fields each time (and takes seq and signature from the MAVLink object), so the
+    simulator fills the same message every sample rather than construct one."""
+    if msg is None:
+        msg = mavlink2.MAVLink_attitude_message(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    msg.time_boot_ms = (time_usec // 1000) & 0xFFFFFFFF
+    msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed, msg.yawspeed = wire[6], wire[7], wire[8], wire[3], wire[4], wire[5]
+    return msg
 
 
 def encode_attitude(time_usec: int, m: Measurement) -> mavlink2.MAVLink_attitude_message:
@@ -307,9 +318,15 @@ def decode_attitude(msg) -> tuple[np.ndarray, np.ndarray]:
     return euler_ned_to_nwu((msg.roll, msg.pitch, msg.yaw)), flip_yz((msg.rollspeed, msg.pitchspeed, msg.yawspeed))
 
 
-def local_position_ned_of(time_usec: int, wire: list) -> mavlink2.MAVLink_local_position_ned_message:
-    """LOCAL_POSITION_NED of ``wire_values``: NED position and velocity (origin = the NWU origin)."""
-    return mavlink2.MAVLink_local_position_ned_message((time_usec // 1000) & 0xFFFFFFFF, *wire[9:15])
+def local_position_ned_of(time_usec: int, wire: list, msg: mavlink2.MAVLink_local_position_ned_message | None = None
+                          ) -> mavlink2.MAVLink_local_position_ned_message:
+    """LOCAL_POSITION_NED of ``wire_values``: NED position and velocity (origin = the NWU origin).
+    ``msg``: a LOCAL_POSITION_NED to fill instead of a new one (see ``attitude_of``)."""
+    if msg is None:
+        msg = mavlink2.MAVLink_local_position_ned_message(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    msg.time_boot_ms = (time_usec // 1000) & 0xFFFFFFFF
+    msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz = wire[9], wire[10], wire[11], wire[12], wire[13], wire[14]
+    return msg
 
 
 def encode_local_position_ned(time_usec: int, m: Measurement) -> mavlink2.MAVLink_local_position_ned_message:
