@@ -36,6 +36,13 @@ def _floats3(v) -> tuple | list:
     return float(x), float(y), float(z)
 
 
+def flip_yz_floats(v) -> list[float]:
+    """``flip_yz`` as a list of Python floats: for the fields of a message, which take floats, where
+    an array product and a conversion of each element back cost more than the two negations."""
+    x, y, z = _floats3(v)
+    return [x, -y, -z]
+
+
 def _flip_yaw(psi_rad: float) -> float:
     """Yaw of FLU in NWU <-> of FRD in NED: wrap_pi(-psi), in [-pi, pi).  wrap_pi's formula on a
     Python float: the compiled wrap_pi costs more to call than to compute (this runs for every

@@ -9,6 +9,7 @@ from mavdob.frames import (
     euler_nwu_to_ned,
     euler_nwu_to_ned_floats,
     flip_yz,
+    flip_yz_floats,
     flip_yz_pair,
     measurement_nwu_to_ned,
     ned_state_to_nwu,
@@ -69,6 +70,20 @@ def test_one_array_conversions_give_the_numbers_of_flip_yz_and_euler_ned_to_nwu(
         np.testing.assert_array_equal(state[0:3], euler_ned_to_nwu(v[0:3]))
         for k in (3, 6, 9):
             np.testing.assert_array_equal(state[k:k + 3], flip_yz(v[k:k + 3]))
+
+
+def test_the_encoders_float_conversions_give_the_numbers_of_flip_yz_and_euler_nwu_to_ned():
+    """The Measurement encoders (codec.encode_*) convert on Python floats (flip_yz_floats, euler_nwu_to_ned_floats):
+    bit for bit what the array functions give, and back through euler_ned_to_nwu to the angles."""
+    rng = np.random.default_rng(4)
+    for _ in range(300):
+        v = rng.normal(size=3) * 10
+        assert flip_yz_floats(v) == list(flip_yz(v))
+        euler = np.array([rng.uniform(-1.5, 1.5), rng.uniform(-1.5, 1.5), rng.uniform(-np.pi, np.pi)])
+        ned = euler_nwu_to_ned_floats(euler)
+        assert all(type(a) is float for a in ned)
+        np.testing.assert_array_equal(ned, euler_nwu_to_ned(euler))
+        np.testing.assert_allclose(euler_ned_to_nwu(np.array(ned)), euler, rtol=0, atol=1e-15)
 
 
 def test_the_encoders_one_call_conversion_gives_the_numbers_of_flip_yz_and_euler_nwu_to_ned():

@@ -45,9 +45,11 @@ from mavdob.frames import (
     euler_from_quaternion,
     euler_ned_to_nwu,
     euler_nwu_to_ned,
+    euler_nwu_to_ned_floats,
     flip_yz,
-    measurement_nwu_to_ned,
+    flip_yz_floats,
     flip_yz_pair,
+    measurement_nwu_to_ned,
     ned_state_to_nwu,
     quaternion_from_euler,
     rotation_zyx,
@@ -241,10 +243,21 @@ def hil_sensor_of(time_usec: int, wire: list, extras: list, fields_updated: int,
 
 def encode_hil_sensor(time_usec: int, m: Measurement, extras: SensorExtras) -> mavlink2.MAVLink_hil_sensor_message:
     """HIL_SENSOR: accelerometer (specific force) and gyro of ``m`` turned FLU -> FRD, plus ``extras``."""
+    # one message of a Measurement, on Python floats (frames.*_floats): a kernel call and a list per
+    # message would cost more; the simulator's run fills its own from one call (hil_sensor_of)
+    fx, fy, fz = flip_yz_floats(m.specific_force_body_m_s2)
+    wx, wy, wz = flip_yz_floats(m.omega_body_rad_s)
     mx, my, mz = np.asarray(extras.mag_frd_gauss, dtype=float).tolist()
-    return hil_sensor_of(int(time_usec), wire_values(m),
-                         [mx, my, mz, float(extras.abs_pressure_hpa), float(extras.diff_pressure_hpa),
-                          float(extras.pressure_alt_m), float(extras.temperature_c)], int(extras.fields_updated))
+    return mavlink2.MAVLink_hil_sensor_message(
+        int(time_usec),
+        fx, fy, fz,
+        wx, wy, wz,
+        mx, my, mz,
+        float(extras.abs_pressure_hpa), float(extras.diff_pressure_hpa),
+        float(extras.pressure_alt_m), float(extras.temperature_c),
+        int(extras.fields_updated),
+        0,  # id 0: the primary IMU, the one PX4 runs its lockstep on
+    )
 
 
 @dataclass
@@ -309,8 +322,10 @@ def attitude_of(time_usec: int, wire: list, msg: mavlink2.MAVLink_attitude_messa
 
 
 def encode_attitude(time_usec: int, m: Measurement) -> mavlink2.MAVLink_attitude_message:
-    """ATTITUDE of a Measurement (``attitude_of``)."""
-    return attitude_of(int(time_usec), wire_values(m))
+    """ATTITUDE: ZYX Euler angles of FRD in NED and FRD body rates; time_boot_ms = time_usec // 1000."""
+    e = euler_nwu_to_ned_floats(m.euler_rad)
+    w = flip_yz_floats(m.omega_body_rad_s)
+    return mavlink2.MAVLink_attitude_message((int(time_usec) // 1000) & 0xFFFFFFFF, *e, *w)
 
 
 def decode_attitude(msg) -> tuple[np.ndarray, np.ndarray]:
@@ -330,8 +345,10 @@ def local_position_ned_of(time_usec: int, wire: list, msg: mavlink2.MAVLink_loca
 
 
 def encode_local_position_ned(time_usec: int, m: Measurement) -> mavlink2.MAVLink_local_position_ned_message:
-    """LOCAL_POSITION_NED of a Measurement: position and velocity NWU -> NED (``local_position_ned_of``)."""
-    return local_position_ned_of(int(time_usec), wire_values(m))
+    """LOCAL_POSITION_NED: position and velocity of ``m`` turned NWU -> NED (origin = the NWU origin)."""
+    p = flip_yz_floats(m.pos_world_m)
+    v = flip_yz_floats(m.vel_world_m_s)
+    return mavlink2.MAVLink_local_position_ned_message((int(time_usec) // 1000) & 0xFFFFFFFF, *p, *v)
 
 
 def decode_local_position_ned(msg) -> tuple[np.ndarray, np.ndarray]:
