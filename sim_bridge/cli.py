@@ -139,18 +139,22 @@ def load_simulator_kernels(scenario) -> float:
 
     A throwaway ``Simulator`` preloads the ones it calls (``simulator.sample`` and ``advance``,
     ``disturbances.periodic``); ``frames.preload_kernels`` the codec's (``rotation_zyx``,
-    ``wrap_pi``).  Its own generator: the flight's noise draws are untouched."""
+    ``wrap_pi``); ``outgoing.preload_kernels`` those of the messages of every sample
+    (``frames.measurement_nwu_to_ned``, ``sensors.hil_sensor_extras``).  Its own generator: the
+    flight's noise draws are untouched."""
     import time
 
     import numpy as np
 
     start = time.perf_counter()
-    from mavdob.frames import preload_kernels
+    from mavdob.frames import preload_kernels as preload_frame_kernels
 
+    from .outgoing import preload_kernels as preload_message_kernels
     from .simulator import Simulator
 
     Simulator(scenario, np.random.default_rng(0))
-    preload_kernels()
+    preload_frame_kernels()
+    preload_message_kernels()
     return time.perf_counter() - start
 
 

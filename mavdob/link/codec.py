@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
@@ -49,6 +49,7 @@ from mavdob.frames import (
     flip_yz,
     flip_yz_floats,
     flip_yz_pair,
+    measurement_nwu_to_ned,
     ned_state_to_nwu,
     quaternion_from_euler,
     rotation_zyx,
@@ -165,7 +166,7 @@ class ActuatorCommand:
     omega_rad_s: np.ndarray
     armed: bool
     lockstep: bool
-    controls: np.ndarray = field(default_factory=lambda: np.zeros(N_CONTROLS))
+    controls: Sequence[float] = (0.0,) * N_CONTROLS  # the 16 controls as received (float32 values)
 
 
 def encode_actuator_controls(
@@ -184,14 +185,10 @@ _UNUSED_CONTROLS = [0.0] * (N_CONTROLS - 4)  # controls[4:16]: no actuator of ou
 def decode_actuator_controls(msg, vehicle: VehicleParams) -> ActuatorCommand:
     """HIL_ACTUATOR_CONTROLS -> rotor speeds (rad/s).  A message without MAV_MODE_FLAG_SAFETY_ARMED
     is decoded with ``armed = False``; what that does to the rotors is the simulator's business."""
-    controls = np.array(msg.controls, dtype=float)
-    return ActuatorCommand(
-        time_usec=int(msg.time_usec),
-        omega_rad_s=control_to_omega(controls[0:4], vehicle),
-        armed=bool(msg.mode & MAV_MODE_FLAG_SAFETY_ARMED),
-        lockstep=bool(msg.flags & HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP),
-        controls=controls,
-    )
+    controls = msg.controls  # Python floats, as pymavlink unpacked them: read without an array
+    return ActuatorCommand(int(msg.time_usec), control_to_omega(list(controls[0:4]), vehicle),
+                           bool(msg.mode & MAV_MODE_FLAG_SAFETY_ARMED),
+                           bool(msg.flags & HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP), controls)
 
 
 # --------------------------------------------------------------------------------------------
@@ -215,9 +212,39 @@ class SensorExtras:
     fields_updated: int = HIL_SENSOR_ACCEL | HIL_SENSOR_GYRO
 
 
+def wire_values(m: Measurement) -> list[float]:
+    """``m``'s 15 values in MAVLink's frames (``frames.measurement_nwu_to_ned``, one compiled call),
+    as Python floats, the layout ``hil_sensor_of``, ``attitude_of`` and ``local_position_ned_of``
+    read: specific force FRD m/s^2 [0:3], body rates FRD rad/s [3:6], Euler angles of FRD in NED
+    rad [6:9], position NED m [9:12], velocity NED m/s [12:15]."""
+    out = np.empty(15)
+    measurement_nwu_to_ned(_f64(m.specific_force_body_m_s2), _f64(m.omega_body_rad_s), _f64(m.euler_rad),
+                           _f64(m.pos_world_m), _f64(m.vel_world_m_s), out)
+    return out.tolist()
+
+
+def _f64(v) -> np.ndarray:
+    return np.asarray(v, dtype=np.float64)
+
+
+def hil_sensor_of(time_usec: int, wire: list, extras: list, fields_updated: int,
+                  msg: mavlink2.MAVLink_hil_sensor_message | None = None) -> mavlink2.MAVLink_hil_sensor_message:
+    """HIL_SENSOR of ``wire_values``' accelerometer and gyro and ``extras`` = [xmag, ymag, zmag (FRD,
+    gauss), abs_pressure, diff_pressure (hPa), pressure_alt (m), temperature (degC)].  ``msg``: a
+    HIL_SENSOR to fill instead of a new one (see ``attitude_of``)."""
+    if msg is None:
+        msg = mavlink2.MAVLink_hil_sensor_message(0, *(0.0,) * 13, 0, 0)  # id 0: the primary IMU, PX4's lockstep one
+    msg.time_usec = time_usec
+    msg.xacc, msg.yacc, msg.zacc, msg.xgyro, msg.ygyro, msg.zgyro = wire[0], wire[1], wire[2], wire[3], wire[4], wire[5]
+    msg.xmag, msg.ymag, msg.zmag, msg.abs_pressure, msg.diff_pressure, msg.pressure_alt, msg.temperature = extras
+    msg.fields_updated = fields_updated
+    return msg
+
+
 def encode_hil_sensor(time_usec: int, m: Measurement, extras: SensorExtras) -> mavlink2.MAVLink_hil_sensor_message:
     """HIL_SENSOR: accelerometer (specific force) and gyro of ``m`` turned FLU -> FRD, plus ``extras``."""
-    # Python floats throughout (frames.*_floats): the simulator builds this for every sample
+    # one message of a Measurement, on Python floats (frames.*_floats): a kernel call and a list per
+    # message would cost more; the simulator's run fills its own from one call (hil_sensor_of)
     fx, fy, fz = flip_yz_floats(m.specific_force_body_m_s2)
     wx, wy, wz = flip_yz_floats(m.omega_body_rad_s)
     mx, my, mz = np.asarray(extras.mag_frd_gauss, dtype=float).tolist()
@@ -281,6 +308,19 @@ class StateSample:
     specific_force_flu_m_s2: np.ndarray | None = None
 
 
+def attitude_of(time_usec: int, wire: list, msg: mavlink2.MAVLink_attitude_message | None = None
+                ) -> mavlink2.MAVLink_attitude_message:
+    """ATTITUDE of ``wire_values``: ZYX Euler angles of FRD in NED and FRD body rates;
+    time_boot_ms = time_usec // 1000.  ``msg``: an ATTITUDE to fill instead of a new one: pymavlink's
+    pack reads the fields each time (and takes seq and signature from the MAVLink object), so the
+    simulator fills the same message every sample rather than construct one."""
+    if msg is None:
+        msg = mavlink2.MAVLink_attitude_message(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    msg.time_boot_ms = (time_usec // 1000) & 0xFFFFFFFF
+    msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed, msg.yawspeed = wire[6], wire[7], wire[8], wire[3], wire[4], wire[5]
+    return msg
+
+
 def encode_attitude(time_usec: int, m: Measurement) -> mavlink2.MAVLink_attitude_message:
     """ATTITUDE: ZYX Euler angles of FRD in NED and FRD body rates; time_boot_ms = time_usec // 1000."""
     e = euler_nwu_to_ned_floats(m.euler_rad)
@@ -291,6 +331,17 @@ def encode_attitude(time_usec: int, m: Measurement) -> mavlink2.MAVLink_attitude
 def decode_attitude(msg) -> tuple[np.ndarray, np.ndarray]:
     """ATTITUDE -> (euler NWU/FLU rad, body rates FLU rad/s)."""
     return euler_ned_to_nwu((msg.roll, msg.pitch, msg.yaw)), flip_yz((msg.rollspeed, msg.pitchspeed, msg.yawspeed))
+
+
+def local_position_ned_of(time_usec: int, wire: list, msg: mavlink2.MAVLink_local_position_ned_message | None = None
+                          ) -> mavlink2.MAVLink_local_position_ned_message:
+    """LOCAL_POSITION_NED of ``wire_values``: NED position and velocity (origin = the NWU origin).
+    ``msg``: a LOCAL_POSITION_NED to fill instead of a new one (see ``attitude_of``)."""
+    if msg is None:
+        msg = mavlink2.MAVLink_local_position_ned_message(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    msg.time_boot_ms = (time_usec // 1000) & 0xFFFFFFFF
+    msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz = wire[9], wire[10], wire[11], wire[12], wire[13], wire[14]
+    return msg
 
 
 def encode_local_position_ned(time_usec: int, m: Measurement) -> mavlink2.MAVLink_local_position_ned_message:
@@ -456,6 +507,10 @@ __all__ = [
     "encode_hil_sensor",
     "encode_hil_state_quaternion",
     "encode_local_position_ned",
+    "attitude_of",
+    "hil_sensor_of",
+    "local_position_ned_of",
+    "wire_values",
     "geodetic_to_ned",
     "home_from_hil_state",
     "measurement_from",
