@@ -161,6 +161,10 @@ class InboundGuard:
         self.last_reason: str | None = None
         self.on_drop: Callable[[str, Any, str], None] | None = None  # called as on_drop(reason, msg or None, detail)
         self._type_ids = frozenset(getattr(D, f"MAVLINK_MSG_ID_{name}") for name in profile.accepted_types)
+        # per message id taken: (type, its validator or None, its sensor time field or None, that
+        # field's factor to µs), what _walk checks a decoded frame with
+        self._takes = {getattr(D, f"MAVLINK_MSG_ID_{name}"): (name, VALIDATORS.get(name), *_time_spec(profile, name))
+                       for name in profile.accepted_types}
         self._sig_event: str | None = None
         self._drops = 0  # drops so far (all reasons): feed tells from it whether a datagram was dropped
         self.parser = D.MAVLink(None, srcSystem=0, srcComponent=0)
@@ -174,8 +178,12 @@ class InboundGuard:
 
             enable_on_parser(self.parser, signing_key, wall_clock=True)
         self.signing_enabled = self.parser.signing.secret_key is not None
+        self._sign_batch = None  # (begin, end) of a WallClockSigning's one clock read per datagram
         if self.signing_enabled:
             self._audit_signatures()
+            s = self.parser.signing
+            if hasattr(s, "begin_batch"):
+                self._sign_batch = (s.begin_batch, s.end_batch)
 
     @property
     def peer_lost_s(self) -> float:
@@ -234,57 +242,69 @@ class InboundGuard:
 
     def _walk(self, data, now_s: float) -> list:
         """The frames of one datagram, in order: each is dropped from its header bytes, or decoded
-        by pymavlink and checked; a frame dropped costs only itself (module docstring)."""
+        by pymavlink and checked; a frame dropped costs only itself (module docstring).
+
+        A genuine frame is decoded and checked here, in one loop with what it needs looked up
+        once per datagram (this runs for every frame either process receives); a frame whose
+        header says drop goes to ``wire.frame_reason`` for the reason.  With signing on, the
+        stream clock is read once per datagram (``signing.WallClockSigning.begin_batch``)
+        instead of twice per frame in pymavlink's ``check_signature``."""
         c = self.counters
         out = []
         n = len(data)
         start = frames = 0
-        while start < n:
-            if frames == MAX_FRAMES_PER_DATAGRAM:
-                c.unread_drops += 1
-                self._drop(MULTIPLE_FRAMES, None, f"{n - start} byte(s) after {frames} frames in one datagram")
-                break
-            frames += 1
-            reason, end = frame_reason(data, start, self.signing_enabled, self.allow, self._type_ids)
-            if reason is not None:
-                c.unread_drops += 1
-                self._drop(reason, None, raw=data[start:end], size=end - start)
-            else:
+        signing_enabled, allow, type_ids, takes = self.signing_enabled, self.allow, self._type_ids, self._takes
+        decode = self.parser.decode
+        batch = self._sign_batch
+        if batch is not None:
+            batch[0]()
+        try:
+            while start < n:
+                if frames == MAX_FRAMES_PER_DATAGRAM:
+                    c.unread_drops += 1
+                    self._drop(MULTIPLE_FRAMES, None, f"{n - start} byte(s) after {frames} frames in one datagram")
+                    break
+                frames += 1
+                reason, end = frame_reason(data, start, signing_enabled, allow, type_ids)
+                if reason is not None:
+                    c.unread_drops += 1
+                    self._drop(reason, None, raw=data[start:end], size=end - start)
+                    start = end
+                    continue
                 c.decoded += 1
-                m = self._decode_frame(data[start:end], now_s)
-                if m is not None:
-                    out.append(m)
-            start = end
+                frame = bytearray(data[start:end])
+                start = end
+                # pymavlink decodes the frame (header, CRC, signature) as its parse_char would, without
+                # the stream buffer; then the content checks
+                self._sig_event = None
+                try:
+                    if frame[2] & _NOT_SIGNED_FLAG:
+                        raise D.MAVError(f"invalid incompat_flags 0x{frame[2]:x}")  # as pymavlink's __parse_char_legacy
+                    m = decode(frame)
+                except D.MAVError as exc:
+                    m = D.MAVLink_bad_data(frame, exc.message)
+                    self._drop(self._bad_data_reason(m), m, str(m.reason))
+                    continue
+                kind, validate, time_field, factor = takes[frame[7] | frame[8] << 8 | frame[9] << 16]
+                ids = (frame[5], frame[6])  # the header's sender, which pymavlink's decode read too
+                try:
+                    reason = None if validate is None else validate(self, m)
+                    if reason is None and time_field is not None:
+                        reason = self.times.check(m, ids, kind, int(getattr(m, time_field)) * factor, now_s)
+                except Exception as exc:  # a message of a shape we did not foresee
+                    self._drop(GUARD_ERROR, m, f"{type(exc).__name__}: {exc}")
+                    continue
+                if reason is not None:
+                    self._drop(reason, m)
+                    continue
+                self.last_reason = None
+                c.accepted += 1
+                self.watch.seen(m, now_s, kind, ids)
+                out.append(m)
+        finally:
+            if batch is not None:
+                batch[1]()
         return out
-
-    def _decode_frame(self, frame, now_s: float):
-        """A frame whose header passed (one whole MAVLink 2 frame from an allowed sender, of a type
-        this process takes): pymavlink decodes it (CRC, signature) as its parse_char would, without
-        the stream buffer; then the content checks.  The message, or None (dropped)."""
-        self._sig_event = None
-        try:
-            if frame[2] & ~D.MAVLINK_IFLAG_SIGNED:
-                raise D.MAVError(f"invalid incompat_flags 0x{frame[2]:x}")  # as pymavlink's __parse_char_legacy
-            m = self.parser.decode(bytearray(frame))
-        except D.MAVError as exc:
-            m = D.MAVLink_bad_data(bytearray(frame), exc.message)
-        kind = m.get_type()
-        if kind == "BAD_DATA":
-            self._drop(self._bad_data_reason(m), m, str(getattr(m, "reason", "")))
-            return None
-        ids = (frame[5], frame[6])  # the header's sender, which pymavlink's decode read too
-        try:
-            reason = self._content_reason(m, now_s, kind, ids)
-        except Exception as exc:  # a message of a shape we did not foresee
-            self._drop(GUARD_ERROR, m, f"{type(exc).__name__}: {exc}")
-            return None
-        if reason is not None:
-            self._drop(reason, m)
-            return None
-        self.last_reason = None
-        self.counters.accepted += 1
-        self.watch.seen(m, now_s, kind, ids)
-        return m
 
     def _parse(self, data: bytes, now_s: float) -> list:
         """A chunk of a TCP stream: pymavlink's parser keeps what is left of a frame for the next chunk."""
@@ -469,6 +489,15 @@ class InboundGuard:
                 "rejected": s.reject_count,
             },
         }
+
+
+_NOT_SIGNED_FLAG = ~D.MAVLINK_IFLAG_SIGNED  # incompat flags other than signed: pymavlink's parser refuses them
+
+
+def _time_spec(profile: Profile, kind: str) -> tuple[str | None, int]:
+    """(sensor time field, factor to µs) of a message type the profile checks the time of, else (None, 1)."""
+    spec = SENSOR_TIME_FIELDS.get(kind) if profile.sensor_times else None
+    return (None, 1) if spec is None else spec
 
 
 def _describe(msg: Any) -> str:
