@@ -51,3 +51,26 @@ def test_interpolated_measurement_lies_between_and_takes_yaw_the_short_way():
     mid = interpolate(meas(0.0, 3.1, 0.0), meas(1.0, -3.1, 2.0), 0.5)
     assert mid.time_s == 0.5 and mid.pos_world_m[0] == pytest.approx(1.0)
     assert abs(mid.euler_rad[2]) == pytest.approx(np.pi, abs=1e-9)  # through +-pi, not through 0
+
+
+def test_update_reads_strided_and_integer_vectors_as_their_float_copies():
+    """update calls core_step's compiled overload directly only for contiguous float64 vectors: that
+    entry point does not check, and would read a strided view or an integer array wrongly.  Those go
+    through numba's dispatcher (as np.asarray), and the commands and observer estimates then agree to
+    the bit with those of contiguous float copies of the same numbers."""
+    sc = load_scenario("paper")
+    rng = np.random.default_rng(7)
+    a, b = ControllerCore.from_scenario(sc, "proposed"), ControllerCore.from_scenario(sc, "proposed")
+    for k in range(50):
+        wide = rng.normal(size=(5, 6)) * 0.1 + np.array([0.0, 0.0, 9.81, 0.0, 0.0, 9.81])
+        if k % 10 == 0:
+            wide[3] = np.round(wide[3])  # whole numbers: given as an integer array below
+        strided = [wide[i, 0::2] for i in range(5)]  # every other element: strides (16,)
+        strided[3] = strided[3].astype(np.int64) if k % 10 == 0 else strided[3]
+        plain = [np.array(x, dtype=float) for x in strided]
+        ca = a.update(Measurement(k * sc.dt_s, *plain))
+        cb = b.update(Measurement(k * sc.dt_s, *strided))
+        assert np.array_equal(ca.omega_rad_s, cb.omega_rad_s) and ca.saturated == cb.saturated
+        assert np.array_equal(a.abdob.estimate_m_s2, b.abdob.estimate_m_s2)
+        assert np.array_equal(a.vbdob.estimate_rad_s2, b.vbdob.estimate_rad_s2)
+    assert strided[0].strides == (16,)

@@ -163,16 +163,24 @@ class ControllerCore:
         )
 
     def update(self, m: Measurement) -> RotorCommand:
-        """One control period: observers, position loop, attitude loop, mixer (``core_step``)."""
+        """One control period: observers, position loop, attitude loop, mixer (``core_step``).
+
+        The compiled core_step is called through its one compiled overload's entry point when the
+        five vectors are what that overload takes (float64, one dimension, contiguous: what the
+        sensors and the link produce), skipping numba's typing of every argument on each call
+        (the ``_kernel_args`` tuple alone has 27 entries); anything else goes through the
+        dispatcher, as np.asarray of it.  The same compiled code runs either way."""
         cf = self.attitude.command_filter
         f_hat, tau_hat, euler_d = np.empty(3), np.empty(3), np.empty(3)
         u_demand, omega, u_achieved, pos_d = np.empty(4), np.empty(4), np.empty(4), np.empty(3)
-        f64 = np.asarray  # no copy for the float64 arrays that the sensors and the link produce
-        saturated = core_step(
-            f64(m.specific_force_body_m_s2, dtype=float), f64(m.omega_body_rad_s, dtype=float),
-            f64(m.euler_rad, dtype=float), f64(m.pos_world_m, dtype=float), f64(m.vel_world_m_s, dtype=float),
-            self._kernel_args, not cf.initialised, f_hat, tau_hat, euler_d, u_demand, omega, u_achieved, pos_d,
-        )
+        f, w, e, p, v = m.specific_force_body_m_s2, m.omega_body_rad_s, m.euler_rad, m.pos_world_m, m.vel_world_m_s
+        step = _core_step_entry()
+        if step is None or not (_is_vector(f) and _is_vector(w) and _is_vector(e) and _is_vector(p) and _is_vector(v)):
+            step, f64 = core_step, np.asarray
+            f, w, e = f64(f, dtype=float), f64(w, dtype=float), f64(e, dtype=float)
+            p, v = f64(p, dtype=float), f64(v, dtype=float)
+        saturated = step(f, w, e, p, v, self._kernel_args, not cf.initialised,
+                         f_hat, tau_hat, euler_d, u_demand, omega, u_achieved, pos_d)
         cf.initialised = True
         self.abdob.estimate_m_s2, self.vbdob.estimate_rad_s2 = f_hat, tau_hat
         t = self.telemetry
@@ -180,6 +188,37 @@ class ControllerCore:
         t.u_demand, t.saturated = u_demand, saturated
         t.pos_d_m = pos_d
         return RotorCommand(omega_rad_s=omega, u_achieved=u_achieved, saturated=saturated)
+
+
+_F8 = np.dtype(np.float64)
+_UNIT_STRIDE = (8,)  # one dimension, contiguous float64
+
+
+def _is_vector(x) -> bool:
+    """Whether ``x`` is what core_step's compiled overload takes for a measurement vector: a float64
+    ndarray of one dimension, contiguous (its strides say both at once).  Its entry point does not
+    check: a strided or integer array would be read as if it were this."""
+    return type(x) is np.ndarray and x.dtype is _F8 and x.strides == _UNIT_STRIDE
+
+
+_ENTRY: list = []  # core_step's compiled entry point, once there is exactly one overload
+
+
+def _core_step_entry():
+    """The entry point of core_step's one compiled overload (None without numba, or while it has
+    none or several: the dispatcher then chooses).  ControllerCore.__init__ loads it (preload)."""
+    if _ENTRY:
+        return _ENTRY[0]
+    overloads = getattr(core_step, "overloads", None)
+    if not overloads or len(overloads) != 1:
+        return None
+    signature, cres = next(iter(overloads.items()))
+    # the five measurement vectors as the overload was compiled for them: float64, one dimension
+    # (any layout reads a contiguous one correctly)
+    if not all(str(getattr(a, "dtype", "")) == "float64" and getattr(a, "ndim", 0) == 1 for a in signature[:5]):
+        return None
+    _ENTRY.append(cres.entry_point)
+    return _ENTRY[0]
 
 
 @jit
