@@ -98,8 +98,9 @@ def control_list_from_omega(omega_rad_s, vehicle: VehicleParams) -> list[float]:
         return control_from_omega(omega_rad_s, vehicle).tolist()
     lo, hi, w0 = vehicle.omega_min_rad_s, vehicle.omega_max_rad_s, am.omega_offset_rad_s
     span = hi - w0
-    # min(max()) as np.minimum(np.maximum()) orders it, NaN included (it stays NaN)
-    return [(min(max(w, lo), hi) - w0) / span for w in np.asarray(omega_rad_s, dtype=float).tolist()]
+    # clipped as min(max(w, lo), hi) clips (and np.minimum(np.maximum())), NaN included (it stays NaN),
+    # in comparisons: two builtin calls per rotor cost more than the rest of this arithmetic
+    return [((lo if w < lo else hi if w > hi else w) - w0) / span for w in np.asarray(omega_rad_s, dtype=float).tolist()]
 
 
 _RANGES: dict[int, tuple[VehicleParams, tuple[float, float]]] = {}  # id(vehicle) -> (vehicle, its range)

@@ -79,6 +79,11 @@ class Decision:
     setpoint_m: np.ndarray | None = None
 
 
+# The decision of every sample the core flies without news: one object, never changed (step only
+# fills omega_rad_s into failsafe decisions), not a new one per sample.
+_STEADY_NORMAL = Decision(MODE_NORMAL)
+
+
 def tilt_rad(state: StateEstimate) -> float:
     """The angle between the body's z axis and the vertical (rad): acos(cos phi cos theta), eq. (9)."""
     phi, theta = float(state.euler_rad[0]), float(state.euler_rad[1])
@@ -98,6 +103,9 @@ class Supervisor:
         self.setpoint_m = np.array(setpoint_m, dtype=float)
         self.reckoning = DeadReckoning(params, vehicle.gravity_m_s2, yaw_setpoint_rad)
         self.law = FailsafeLaw(params, vehicle)
+        # the ages that part the modes, in µs (params is frozen): compared at every sample
+        self._fresh_us = params.state_timeout_s * 1e6
+        self._stale_after_us = (params.state_timeout_s + params.hold_s) * 1e6
         self.reset()
 
     def reset(self) -> None:
@@ -117,7 +125,7 @@ class Supervisor:
             self.session_first_usec = t_usec
 
     def is_fresh(self, age_us: int | None) -> bool:
-        return age_us is not None and age_us <= self.params.state_timeout_s * 1e6
+        return age_us is not None and age_us <= self._fresh_us
 
     def step(self, t_usec: int, omega_body_rad_s, specific_force_body_m_s2, state: StateEstimate | None,
              age_us: int | None) -> Decision:
@@ -160,7 +168,7 @@ class Supervisor:
 
     def _next_mode(self, t: int, fresh: bool, age_us: int | None, state: StateEstimate | None) -> Decision:
         fs, mode = self.params, self.mode
-        stale_after_us = (fs.state_timeout_s + fs.hold_s) * 1e6
+        stale_after_us = self._stale_after_us
         if fresh:
             if not self.core_has_flown and mode != MODE_FAILSAFE and not self.takeover_ok(state):
                 offset = np.asarray(state.pos_world_m, dtype=float) - self.setpoint_m
@@ -187,7 +195,7 @@ class Supervisor:
                 return Decision(MODE_NORMAL, RECOVERED,
                                 f"fresh state and below {fs.recover_speed_m_s:g} m/s for {fs.recover_s:g} s",
                                 setpoint_m=np.array(state.pos_world_m, dtype=float))
-            return Decision(MODE_NORMAL, HOLD_OVER if mode == MODE_HOLD else None)
+            return Decision(MODE_NORMAL, HOLD_OVER) if mode == MODE_HOLD else _STEADY_NORMAL
         self.fresh_since_usec = self.slow_since_usec = None
         if age_us is None:  # no state in this session yet
             waited_us = t - self.session_first_usec

@@ -50,6 +50,9 @@ def _finite(*values) -> bool:
     return True
 
 
+isfinite = math.isfinite
+
+
 def _max_abs(*values) -> float:
     return max(map(abs, values))
 
@@ -64,7 +67,10 @@ def _max_abs(*values) -> float:
 
 def _v_hil_sensor(g: Any, m) -> str | None:
     ax, ay, az, wx, wy, wz, mx, my, mz = m.xacc, m.yacc, m.zacc, m.xgyro, m.ygyro, m.zgyro, m.xmag, m.ymag, m.zmag
-    if not _finite(ax, ay, az, wx, wy, wz, mx, my, mz, m.abs_pressure, m.diff_pressure, m.pressure_alt, m.temperature):
+    pa, pd, alt, temp = m.abs_pressure, m.diff_pressure, m.pressure_alt, m.temperature
+    # _finite's test, its sum written out (no call, no tuple: every sample): a finite sum proves it
+    if not isfinite(ax + ay + az + wx + wy + wz + mx + my + mz + pa + pd + alt + temp) and \
+            not _finite(ax, ay, az, wx, wy, wz, mx, my, mz, pa, pd, alt, temp):
         return NOT_FINITE
     if m.time_usec <= 0:  # 0 is MAVLink's "no time stamp": a sample needs one to be answered
         return ABSURD_VALUE
@@ -90,7 +96,7 @@ _ROLL_MAX, _PITCH_MAX = math.pi + ANGLE_TOLERANCE_RAD, math.pi / 2 + ANGLE_TOLER
 
 def _v_attitude(g: Any, m) -> str | None:
     roll, pitch, yaw, p, q, r = m.roll, m.pitch, m.yaw, m.rollspeed, m.pitchspeed, m.yawspeed
-    if not _finite(roll, pitch, yaw, p, q, r):
+    if not isfinite(roll + pitch + yaw + p + q + r) and not _finite(roll, pitch, yaw, p, q, r):  # as in _v_hil_sensor
         return NOT_FINITE
     e, t, w = _ROLL_MAX, _PITCH_MAX, GYRO_MAX_RAD_S
     if not (-e <= roll <= e and -t <= pitch <= t and -e <= yaw <= e):
@@ -102,7 +108,7 @@ def _v_attitude(g: Any, m) -> str | None:
 
 def _v_local_position(g: Any, m) -> str | None:
     x, y, z, vx, vy, vz = m.x, m.y, m.z, m.vx, m.vy, m.vz
-    if not _finite(x, y, z, vx, vy, vz):
+    if not isfinite(x + y + z + vx + vy + vz) and not _finite(x, y, z, vx, vy, vz):  # as in _v_hil_sensor
         return NOT_FINITE
     d, v = POSITION_MAX_M, VELOCITY_MAX_M_S
     if not (-d <= x <= d and -d <= y <= d and -d <= z <= d and -v <= vx <= v and -v <= vy <= v and -v <= vz <= v):
