@@ -275,6 +275,36 @@ def test_wall_clock_signing_signs_at_or_after_the_wall_clock_and_always_increase
     assert stamps[3] == wall + signing.TICKS_PER_S and stamps[4] == wall + 2 * signing.TICKS_PER_S
 
 
+def test_the_guard_reads_the_signing_clock_once_per_datagram_and_still_checks_every_frame():
+    """A sample's three signed frames in one datagram: the guard reads its WallClockSigning clock
+    once (begin_batch) instead of twice per frame in pymavlink's check_signature; all three are
+    accepted, a frame with a damaged signature among them is still refused, and a replay of the
+    datagram is refused frame by frame."""
+    from pymavlink.dialects.v20 import common
+
+    g = G.InboundGuard(G.CONTROLLER, G.AllowList.parse("1:200"), signing_key=KEY, log=lambda text: None)
+    ws = g.parser.signing
+    assert isinstance(ws, signing.WallClockSigning)
+    reads = []
+    real = ws._clock
+    ws._clock = lambda: reads.append(1) or real()
+    tx = packer(1, 200, KEY)
+    frames = [pack(tx, common.MAVLink_attitude_message(5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)),
+              pack(tx, common.MAVLink_local_position_ned_message(5, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0)),
+              pack(tx, common.MAVLink_hil_sensor_message(5000, 0, 0, -9.8, 0, 0, 0, 0, 0, 0, 1000, 0, 0, 20, 7, 0))]
+    datagram = b"".join(frames)
+    assert [m.get_type() for m in g.feed(datagram, 1.0)] == ["ATTITUDE", "LOCAL_POSITION_NED", "HIL_SENSOR"]
+    assert len(reads) == 1 and not ws._batch
+    assert ws.goodsig_count == 3
+    assert g.feed(datagram, 1.0) == [] and g.counters.dropped[G.REPLAYED_SIGNATURE] == 3
+    later = [pack(tx, common.MAVLink_attitude_message(6, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)),
+             bytearray(pack(tx, common.MAVLink_local_position_ned_message(6, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0)))]
+    later[1][-1] ^= 0xFF  # its signature damaged
+    reads.clear()
+    assert [m.get_type() for m in g.feed(bytes(later[0]) + bytes(later[1]), 2.0)] == ["ATTITUDE"]
+    assert g.counters.dropped[G.BAD_SIGNATURE] == 1 and len(reads) == 1
+
+
 def test_a_controller_joining_2_minutes_after_its_simulator_flies(tmp_path, monkeypatch):
     """The simulator (udpout) sends sample 0 towards a port where no controller listens yet; its
     signing tick counter starts 120 s behind the wall clock, as stock pymavlink's is after two
