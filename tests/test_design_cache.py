@@ -114,27 +114,43 @@ def test_cont2discrete_is_scipys_read_back(cache_dir, monkeypatch):
         assert all(np.array_equal(a, b) for a, b in zip(want[method][:4], again[:4]))
     with pytest.raises(AssertionError, match="discretised again"):  # another period: another design
         design_cache.cont2discrete(system, 2e-3, method="zoh")
-    # scipy.signal imported: computed, kept in memory only (no file per sample of a sweep)
+    # A cold run keeps every one it makes, also once scipy.signal is imported (the first design
+    # imports it): the next run then reads them all.
     monkeypatch.setitem(sys.modules, "scipy.signal", signal)
     monkeypatch.setattr(signal, "cont2discrete", real)
+    monkeypatch.setattr(design_cache, "_discretised_writes", 0)
+    for dt_s in (3e-3, 4e-3, 5e-3):
+        design_cache.cont2discrete(system, dt_s, method="zoh")
+    assert len(list(cache_dir.glob("design-*.npz"))) == 5 and design_cache._discretised_writes == 3
+    # Past DISCRETISED_WRITES_MAX new files a process keeps them in memory only (no file per sample
+    # of a sweep over a controller key), and still reads the files that are there.
+    monkeypatch.setattr(design_cache, "DISCRETISED_WRITES_MAX", 3)
     design_cache._DISCRETISED.clear()
-    design_cache.cont2discrete(system, 3e-3, method="zoh")
-    assert len(list(cache_dir.glob("design-*.npz"))) == 2 and len(design_cache._DISCRETISED) == 1
+    design_cache.cont2discrete(system, 6e-3, method="zoh")
+    assert len(list(cache_dir.glob("design-*.npz"))) == 5 and len(design_cache._DISCRETISED) == 1
+    monkeypatch.setattr(signal, "cont2discrete", not_again)
+    again = design_cache.cont2discrete(system, 3e-3, method="zoh")
+    assert np.array_equal(again[0], real(system, 3e-3, method="zoh")[0])
     design_cache._DISCRETISED.clear()
 
 
 def test_a_warm_table2_imports_no_scipy_signal(tmp_path):
     """`mavdob table2` with its designs on disk (a second run) never imports scipy.signal or
-    scipy.optimize (1 s of its 2 s): every design and discretisation is read back."""
+    scipy.optimize (1 s of its 2 s): every design and discretisation is read back.  The designs go
+    to an empty directory, so the first run makes them all (the kernels stay in their cache): one
+    cold run warms the next whole."""
     import subprocess
     import sys
 
     from link_harness import REPO
 
-    code = ("import sys, contextlib, io\nfrom mavdob.commands.cli import main\n"
+    code = ("import sys, contextlib, io\nfrom pathlib import Path\nfrom mavdob.commands.cli import main\n"
+            "from mavdob.control import design_cache\nreal = design_cache.path_for\n"
+            "design_cache.path_for = lambda key, code=design_cache.OBSERVER_CODE: Path(sys.argv[1]) / real(key, code).name\n"
             "with contextlib.redirect_stdout(io.StringIO()):\n"
             "    main(['table2', '--duration', '0.05', '--observers', 'none,proposed,periodic,adaptive,internal-model'])\n"
             "print(sorted(m for m in sys.modules if m.startswith(('scipy.signal', 'scipy.optimize'))))")
-    runs = [subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, check=True).stdout
-            for _ in range(2)]
+    runs = [subprocess.run([sys.executable, "-c", code, str(tmp_path)], cwd=REPO, capture_output=True, text=True,
+                           check=True).stdout for _ in range(2)]
+    assert "scipy.signal" in runs[0] and len(list(tmp_path.glob("design-*.npz"))) > 3, runs[0]
     assert runs[1].strip() == "[]", runs[1]

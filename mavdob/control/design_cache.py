@@ -24,7 +24,6 @@ from __future__ import annotations
 import functools
 import hashlib
 import os
-import sys
 import tempfile
 import zipfile
 from pathlib import Path
@@ -57,10 +56,12 @@ def path_for(key: tuple, code: tuple[str, ...] = OBSERVER_CODE) -> Path:
 
 
 def cached(key: tuple, design: Callable[[], dict[str, np.ndarray] | None],
-           code: tuple[str, ...] = OBSERVER_CODE) -> dict[str, np.ndarray] | None:
+           code: tuple[str, ...] = OBSERVER_CODE, write: bool = True,
+           written: Callable[[], None] | None = None) -> dict[str, np.ndarray] | None:
     """The arrays ``design()`` returns for ``key`` ({name: array}, e.g. of MATRICES, or None for an
     observer without a filter), read from disk when a run made them before.  ``code``: the files of
-    control/ whose source the design depends on (an edit to one is another key)."""
+    control/ whose source the design depends on (an edit to one is another key).  ``write``: keep
+    a new design on disk; ``written()`` is called when one is."""
     path = path_for(key, code)
     try:
         with np.load(path, allow_pickle=False) as f:
@@ -70,21 +71,33 @@ def cached(key: tuple, design: Callable[[], dict[str, np.ndarray] | None],
     except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
         pass  # not there yet, or unreadable: design it (again)
     matrices = design()
-    _write(path, matrices)
+    if write:
+        _write(path, matrices)
+        if written is not None:
+            written()
     return matrices
 
 
 _DISCRETISED: dict[bytes, tuple[np.ndarray, ...]] = {}
 _DISCRETISED_MAX = 256  # a sweep over a controller key makes one per sample: forget them past this
+# A run of every observer on one scenario discretises fewer than ten systems (command filter,
+# reference, yaw-rate prefilter, delay lines); a sweep over a controller key one a sample.
+DISCRETISED_WRITES_MAX = 32
+_discretised_writes = 0
+
+
+def _count_discretised_write() -> None:
+    global _discretised_writes
+    _discretised_writes += 1
 
 
 def cont2discrete(system: tuple, dt_s: float, method: str = "zoh") -> tuple:
     """scipy.signal.cont2discrete((A, B, C, D), dt_s, method) -> (Ad, Bd, Cd, Dd, dt_s), kept on disk
     and in memory under the inputs' exact bytes: the same arrays scipy returns, without importing
-    scipy.signal when a run made them before.  Once scipy.signal is imported anyway, computing is
-    cheaper than a file: then only memory keeps them (a sweep over a controller key would otherwise
-    write a file per sample and push the observers' designs out).  Fresh copies each call (callers
-    may keep them)."""
+    scipy.signal when a run made them before.  A process writes at most DISCRETISED_WRITES_MAX new
+    files, then only memory keeps what it makes (a sweep over a controller key would otherwise write
+    a file per sample and push the observers' designs out); below that bound every one is written,
+    so that one cold run warms the next whole.  Fresh copies each call (callers may keep them)."""
     arrays = [np.atleast_2d(np.asarray(m, dtype=float)) for m in system]
     h = hashlib.sha256(f"{method} {float(dt_s)!r}".encode())
     for a in arrays:
@@ -97,7 +110,12 @@ def cont2discrete(system: tuple, dt_s: float, method: str = "zoh") -> tuple:
 
             return dict(zip(MATRICES, signal.cont2discrete(tuple(arrays), dt_s, method=method)[:4]))
 
-        m = design() if "scipy.signal" in sys.modules else cached(("cont2discrete", digest.hex()), design, code=())
+        global _discretised_writes
+        key = ("cont2discrete", digest.hex())
+        if _discretised_writes < DISCRETISED_WRITES_MAX:
+            m = cached(key, design, code=(), written=_count_discretised_write)
+        else:  # past the bound: a file already there is still read, a new one is not written
+            m = cached(key, design, code=(), write=False)
         if len(_DISCRETISED) >= _DISCRETISED_MAX:
             _DISCRETISED.clear()
         _DISCRETISED[digest] = tuple(m[name] for name in MATRICES)
