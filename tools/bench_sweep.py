@@ -75,6 +75,10 @@ for name in open(sys.argv[1]).read().split():
         importlib.import_module(name)
     except ImportError:
         failed += 1
+if len(sys.argv) > 2:  # and numba's own start-up: the first call of a one-line cached kernel
+    sys.path.insert(0, sys.argv[2])
+    import numba_probe
+    numba_probe.probe(1.0)
 sys.exit(3 if failed else 0)
 """
 INSIDE_TABLE2 = """
@@ -147,12 +151,15 @@ def bench_table2(reps: int) -> dict:
     with tempfile.NamedTemporaryFile("w", suffix=".txt", delete=False) as f:
         f.write("\n".join(names))
     imports = [sys.executable, "-c", IMPORT_MODULES, f.name]
+    started = [*imports, str(ROOT / "tools")]
     listed = [sys.executable, "-c", IMPORTS_OF_TABLE2]
-    a, b, c = [], [], []
+    timed(started)  # the probe kernel compiled once, if it is not cached yet
+    a, b, c, n = [], [], [], []
     try:
         for _ in range(reps):
             a.append(timed(full))
             b.append(timed(imports))
+            n.append(timed(started))
             c.append(timed(listed))
     finally:
         os.unlink(f.name)
@@ -165,6 +172,8 @@ def bench_table2(reps: int) -> dict:
         out[f"beyond_imports_{clock}_s"] = statistics.median(x[i] - y[i] for x, y in zip(a, b))
         out[f"listed_imports_{clock}_s"] = statistics.median(y[i] for y in c)
         out[f"beyond_listed_imports_{clock}_s"] = statistics.median(x[i] - y[i] for x, y in zip(a, c))
+        out[f"numba_started_{clock}_s"] = statistics.median(y[i] for y in n)
+        out[f"beyond_numba_start_{clock}_s"] = statistics.median(x[i] - y[i] for x, y in zip(a, n))
     out["met"] = out["beyond_imports_cpu_s"] <= TARGET_TABLE2_S
     return out
 
@@ -410,7 +419,9 @@ def main(argv=None) -> int:
               f"({r['imports_wall_s']:.2f} s) for its {r['modules']} modules; beyond imports "
               f"{r['beyond_imports_cpu_s']:.3f} s ({r['beyond_imports_wall_s']:.3f} s); target {TARGET_TABLE2_S} s: "
               f"{'met' if r['met'] else 'NOT met'}; against IMPORTS_OF_TABLE2 alone "
-              f"({r['listed_imports_cpu_s']:.2f} s) {r['beyond_listed_imports_cpu_s']:.3f} s")
+              f"({r['listed_imports_cpu_s']:.2f} s) {r['beyond_listed_imports_cpu_s']:.3f} s; against the same imports "
+              f"and numba's own start-up (tools/numba_probe.py, {r['numba_started_cpu_s']:.2f} s) "
+              f"{r['beyond_numba_start_cpu_s']:.3f} s")
         print("   inside: " + ", ".join(f"{k} {v:.3f}" for k, v in r["inside"].items()), flush=True)
     if "kernels" in parts:
         r = res["kernels"] = bench_kernels()
