@@ -74,3 +74,18 @@ def test_update_reads_strided_and_integer_vectors_as_their_float_copies():
         assert np.array_equal(a.abdob.estimate_m_s2, b.abdob.estimate_m_s2)
         assert np.array_equal(a.vbdob.estimate_rad_s2, b.vbdob.estimate_rad_s2)
     assert strided[0].strides == (16,)
+
+
+def test_the_entry_point_is_the_overload_of_this_cores_argument_types():
+    """update skips numba's dispatch only through the overload compiled for its own core's tuple:
+    a tuple of other types (here one array float32) finds none and would go through the dispatcher."""
+    from mavdob.control import core as core_module
+
+    c = ControllerCore.from_scenario(load_scenario("paper"), "proposed")
+    if not hasattr(core_module.core_step, "overloads"):
+        pytest.skip("numba disabled: core_step is plain Python")
+    assert callable(core_module._core_step_entry(c._kernel_args))
+    other = list(c._kernel_args)
+    i = next(i for i, a in enumerate(other) if isinstance(a, np.ndarray) and a.ndim == 1)
+    other[i] = other[i].astype(np.float32)
+    assert core_module._core_step_entry(tuple(other)) is None

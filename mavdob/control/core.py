@@ -87,6 +87,7 @@ class ControllerCore:
             np.zeros(WORK_VECTORS + 3 + 3 + max(abdob_f[1].size, vbdob_f[1].size, self.rate_filter[1].size)),
             np.zeros((3, 2)),  # the command-filtered desired angles and their derivatives
         )
+        self._step = False  # core_step's entry point for this tuple's types, found at the first update
         # Loaded now, not at the first sample (see _jit.preload); on copies, so the state stays
         # (made only when it loads: the compiled loop builds 8 cores a sweep sample, and never preloads).
         if preloading(core_step):
@@ -176,7 +177,9 @@ class ControllerCore:
         f_hat, tau_hat, euler_d = np.empty(3), np.empty(3), np.empty(3)
         u_demand, omega, u_achieved, pos_d = np.empty(4), np.empty(4), np.empty(4), np.empty(3)
         f, w, e, p, v = m.specific_force_body_m_s2, m.omega_body_rad_s, m.euler_rad, m.pos_world_m, m.vel_world_m_s
-        step = _core_step_entry()
+        step = self._step
+        if step is False:
+            step = self._step = _core_step_entry(self._kernel_args)
         if step is None or not (_is_vector(f) and _is_vector(w) and _is_vector(e) and _is_vector(p) and _is_vector(v)):
             step, f64 = core_step, np.asarray
             f, w, e = f64(f, dtype=float), f64(w, dtype=float), f64(e, dtype=float)
@@ -203,24 +206,23 @@ def _is_vector(x) -> bool:
     return type(x) is np.ndarray and x.dtype is _F8 and x.strides == _UNIT_STRIDE
 
 
-_ENTRY: list = []  # core_step's compiled entry point, once there is exactly one overload
-
-
-def _core_step_entry():
-    """The entry point of core_step's one compiled overload (None without numba, or while it has
-    none or several: the dispatcher then chooses).  ControllerCore.__init__ loads it (preload)."""
-    if _ENTRY:
-        return _ENTRY[0]
+def _core_step_entry(kernel_args: tuple):
+    """The entry point of the compiled overload of core_step that takes this core's ``kernel_args``
+    as numba types them, and float64 vectors of one dimension (any layout reads a contiguous one
+    correctly); None without numba or without such an overload (the dispatcher then chooses).
+    Checked once per core (ControllerCore.update keeps it): the entry point itself checks nothing,
+    so a core whose tuple had other types would be read wrongly by another overload's."""
     overloads = getattr(core_step, "overloads", None)
-    if not overloads or len(overloads) != 1:
+    if not overloads:
         return None
-    signature, cres = next(iter(overloads.items()))
-    # the five measurement vectors as the overload was compiled for them: float64, one dimension
-    # (any layout reads a contiguous one correctly)
-    if not all(str(getattr(a, "dtype", "")) == "float64" and getattr(a, "ndim", 0) == 1 for a in signature[:5]):
-        return None
-    _ENTRY.append(cres.entry_point)
-    return _ENTRY[0]
+    from numba import typeof
+
+    args_type = typeof(kernel_args)
+    for signature, cres in overloads.items():
+        vectors = all(str(getattr(a, "dtype", "")) == "float64" and getattr(a, "ndim", 0) == 1 for a in signature[:5])
+        if vectors and signature[5] == args_type:
+            return cres.entry_point
+    return None
 
 
 @jit
