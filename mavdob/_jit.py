@@ -172,3 +172,65 @@ def assign(dst, src) -> None:
     """dst[:] = src for 1-D arrays of the same length (see the module docstring)."""
     for i in range(dst.size):
         dst[i] = src[i]
+
+
+def borrowed(x):
+    """x (an array, or a tuple of arrays and scalars) with every array as a borrowed alias: the
+    same data, shape and strides, and no owner (numba's meminfo null), of the same numba type.
+    In plain Python (and without numba), x itself.
+
+    Why: numba counts references to an array's owner on every view it makes (``values[0:3]``,
+    ``stages[i]``, a tuple's member unpacked, an inlined kernel's argument) and on every variable
+    that holds one, an atomic add each (~20 cycles), which its pruning pass removes only within
+    simple control flow.  perf on the compiled loop (studies/batch.py: NRT_incref and NRT_decref)
+    put 60 % of its CPU time there.  On an alias without owner they are a test of a null pointer.
+    The caller must keep the owner alive while the alias is used: a kernel's arguments are (the
+    caller from Python holds them); an array the kernel allocates is, up to a later use of it
+    (``keep_alive``).  Nothing that holds an alias may outlive the kernel."""
+    return x
+
+
+def keep_alive(arrays) -> None:
+    """A use of ``arrays`` (an array or a tuple of them) that computes nothing: numba releases a
+    variable after its last use, so this keeps an array alive (and its ``borrowed`` aliases valid)
+    up to here.  Nothing to do in plain Python."""
+
+
+if numba is not None:
+    from numba.core import cgutils, types
+    from numba.extending import intrinsic, overload
+    from numba.np.arrayobj import make_array
+
+    def _borrow_value(context, builder, typ, value):
+        """The same array with no owner (meminfo and parent null); tuples member by member."""
+        if isinstance(typ, types.Array):
+            a = make_array(typ)(context, builder, value=value)
+            a.meminfo = cgutils.get_null_value(a.meminfo.type)
+            a.parent = cgutils.get_null_value(a.parent.type)
+            return a._getvalue()
+        if isinstance(typ, types.BaseTuple):
+            return context.make_tuple(builder, typ, [_borrow_value(context, builder, t, builder.extract_value(value, i))
+                                                     for i, t in enumerate(typ)])
+        return value
+
+    @intrinsic
+    def _borrowed(typingctx, x):
+        def codegen(context, builder, sig, args):
+            return _borrow_value(context, builder, sig.args[0], args[0])
+
+        return x(x), codegen
+
+    @intrinsic
+    def _kept(typingctx, arrays):
+        def codegen(context, builder, sig, args):
+            return context.get_dummy_value()
+
+        return types.none(arrays), codegen
+
+    @overload(borrowed, inline="always")
+    def _borrowed_overload(x):
+        return lambda x: _borrowed(x)
+
+    @overload(keep_alive, inline="always")
+    def _keep_alive_overload(arrays):
+        return lambda arrays: _kept(arrays)

@@ -41,7 +41,7 @@ import math
 
 import numpy as np
 
-from mavdob._jit import assign, jit, without_preload
+from mavdob._jit import assign, borrowed, jit, keep_alive, without_preload
 from mavdob.control.core import ControllerCore, core_step
 from mavdob.config import Scenario
 from sim_bridge.model import N_STATE
@@ -78,17 +78,25 @@ def fly(sim, state, omega_held, core, noise, setpoint, k0, k1, settle_step, acc,
     the run_inprocess series (rec_u: the (U1..U4) the mixer granted; rec_pos_d: the reference flown,
     against which the position errors are measured).  Returns (steps done so far, divergence code); on divergence at step k
     that step is recorded and counted, as run_inprocess does, and the run must not be resumed."""
+    # Every array as a borrowed alias (_jit.borrowed): the views and kernel arguments of a step then
+    # count no references (the arguments' owners are held by the caller, the scratch's below).
+    sim, core, noise, setpoint, acc = borrowed(sim), borrowed(core), borrowed(noise), borrowed(setpoint), borrowed(acc)
+    state, omega_held = borrowed(state), borrowed(omega_held)
+    rec_state, rec_euler_d, rec_dist, rec_est = borrowed(rec_state), borrowed(rec_euler_d), borrowed(rec_dist), borrowed(rec_est)
+    rec_omega, rec_sat, rec_u, rec_pos_d = borrowed(rec_omega), borrowed(rec_sat), borrowed(rec_u), borrowed(rec_pos_d)
     (dt_s, h_s, substeps, w_lo, w_hi, c, alloc, spin, waves, gains, std, accel_bias, gyro_bias, g, delays, link, pend_t,
      pend_k, pend_cmd) = sim
     delayed = delays.shape[0] > 0
     record = rec_state.shape[0] > 0
-    # D at t, t + h/2, t + h of the RK4 step flown; d = dist[0] is D(t) of the sample
-    dist, values, new_state = np.empty((3, 6)), np.empty(15), np.empty(N_STATE)
-    stages = np.empty((6, N_STATE))  # RK4's stages, and the sample's state derivative
+    # The loop's scratch, owned here and kept alive to the end (keep_alive), flown through aliases:
+    # D at t, t + h/2, t + h of the RK4 step flown (d = dist[0] is D(t) of the sample), the sensor
+    # values, the new state, RK4's stages (and the sample's state derivative), core_step's outputs
+    # (f_hat, tau_hat, euler_d, pos_d: 3 each; u_demand, omega_cmd, u_achieved: 4 each), the errors.
+    owned = (np.empty((3, 6)), np.empty(15), np.empty(N_STATE), np.empty((6, N_STATE)), np.empty(3), np.empty(3),
+             np.empty(3), np.empty(4), np.empty(4), np.empty(4), np.empty(3), np.empty(6))
+    dist, values, new_state, stages, f_hat, tau_hat, euler_d, u_demand, omega_cmd, u_achieved, pos_d, e = borrowed(owned)
     d, t_end = dist[0], -1.0
-    f_hat, tau_hat, euler_d = np.empty(3), np.empty(3), np.empty(3)
-    u_demand, omega_cmd, u_achieved, pos_d = np.empty(4), np.empty(4), np.empty(4), np.empty(3)
-    e = np.empty(6)
+    done, code = k1, FLYING
     rad_to_deg = 180.0 / math.pi
     for k in range(k0, k1):
         t = k * dt_s
@@ -131,7 +139,8 @@ def fly(sim, state, omega_held, core, noise, setpoint, k0, k1, settle_step, acc,
         if (abs(setpoint[0] - state[0]) > DIVERGED_POSITION_M or abs(setpoint[1] - state[1]) > DIVERGED_POSITION_M
                 or abs(setpoint[2] - state[2]) > DIVERGED_POSITION_M or abs(state[6]) > DIVERGED_ANGLE_RAD
                 or abs(state[7]) > DIVERGED_ANGLE_RAD):
-            return k + 1, LEFT_HOVER
+            done, code = k + 1, LEFT_HOVER
+            break
         if delayed:  # as Simulator.step with a [link_delay]
             send(k, t, delays[k, 0], delays[k, 1], omega_cmd, link, pend_t, pend_k, pend_cmd)
             finite = advance_delayed(state, t, h_s, substeps, w_lo, w_hi, c, alloc, spin, waves, gains, link, pend_t,
@@ -142,8 +151,10 @@ def fly(sim, state, omega_held, core, noise, setpoint, k0, k1, settle_step, acc,
             finite = all_finite(new_state)
         assign(state, new_state)
         if not finite:
-            return k + 1, NOT_FINITE
-    return k1, FLYING
+            done, code = k + 1, NOT_FINITE
+            break
+    keep_alive(owned)
+    return done, code
 
 
 def sim_tuple(sim: Simulator) -> tuple:
