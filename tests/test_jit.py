@@ -222,3 +222,65 @@ def test_without_preload_builds_the_same_objects_without_calling_kernels(monkeyp
     assert core.core_step in calls  # outside, the core preloads its kernel as before
     for a, b in zip(quiet._kernel_args, loud._kernel_args, strict=True):
         assert np.array_equal(a, b) if isinstance(a, np.ndarray) else a == b
+
+
+def _owner_of():
+    """A compiled probe: the address of an array's owner (numba's meminfo), 0 for none."""
+    import numba
+    from numba.core import types
+    from numba.extending import intrinsic
+    from numba.np.arrayobj import make_array
+
+    @intrinsic
+    def meminfo_address(typingctx, a):
+        def codegen(context, builder, sig, args):
+            arr = make_array(sig.args[0])(context, builder, value=args[0])
+            return builder.ptrtoint(arr.meminfo, context.get_value_type(types.intp))
+
+        return types.intp(a), codegen
+
+    return meminfo_address
+
+
+def test_borrowed_aliases_have_no_owner_and_write_through():
+    """_jit.borrowed (what batch.fly flies through): the same data with no owner, so that numba
+    counts no references on it; writes reach the caller's arrays, and no reference leaks."""
+    import numba
+
+    from mavdob._jit import borrowed, keep_alive
+
+    owner = _owner_of()
+
+    @numba.njit
+    def probe(t, a):
+        tb, ab = borrowed(t), borrowed(a)
+        x, g, y = tb
+        for i in range(3):  # through views, as the loop's steps do
+            x[i] += g
+            ab[1][i] = y[i] * 2.0
+        return owner(a), owner(ab), owner(x), owner(ab[1]), owner(t[0])
+
+    @numba.njit
+    def scratch(n):
+        kept = (np.zeros(n), np.zeros(n))
+        u, v = borrowed(kept)
+        total = 0.0
+        for k in range(100):
+            for i in range(n):
+                u[i] += 1.0
+                v[i] += 2.0
+            w = np.full(n, -1.0)  # a fresh allocation each pass: freed memory would be reused
+            total += w[0]
+        keep_alive(kept)
+        return total, u.sum(), v.sum()
+
+    x, y, a = np.zeros(3), np.array([1.0, 2.0, 3.0]), np.zeros((2, 3))
+    counts = [sys.getrefcount(o) for o in (x, y, a)]
+    for _ in range(100):
+        owned_a, borrowed_a, borrowed_x, view_of_borrowed, owned_x = probe((x, 0.5, y), a)
+    assert owned_a != 0 and owned_x != 0
+    assert borrowed_a == borrowed_x == view_of_borrowed == 0
+    assert np.array_equal(x, np.full(3, 50.0)) and np.array_equal(a[1], 2.0 * y) and not a[0].any()
+    assert [sys.getrefcount(o) for o in (x, y, a)] == counts
+    assert scratch(1000) == (-100.0, 100_000.0, 200_000.0)
+    assert borrowed.__module__ == "mavdob._jit" and borrowed(x) is x  # plain Python: the object itself

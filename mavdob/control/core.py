@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mavdob._jit import assign, jit, preload
+from mavdob._jit import assign, borrowed, jit, preload
 from mavdob.config import ObserverSpec, ReferenceSpec, Scenario
 from mavdob.control.laws import AttitudeController, PositionController, attitude_law, command_filter_step, position_law
 from mavdob.control.filters import filter_step_with, yaw_rate_prefilter
@@ -197,9 +197,12 @@ def core_step(
     (studies/batch.py) then passes it on whatever it holds, and numba can inline this kernel there
     (it cannot inline a call with ``*args``; see _jit.jit).  A new constant or state goes into
     ``_kernel_args`` and into the unpacking below, at the same place."""
+    # Unpacked through borrowed aliases (_jit.borrowed): about 20 arrays, whose references numba would
+    # otherwise count at each call and at each view below.  Safe: they are the core's state and
+    # constants, which outlive the call (ControllerCore holds them; fly passes them borrowed already).
     (g, inertia, setpoint, ref_c, ref_s, position_c, attitude_c, abdob_M, abdob_x, abdob_lines, abdob_ring,
      vbdob_M, vbdob_x, vbdob_lines, vbdob_ring, cf_coeffs, cf_state, rate_M, rate_x,
-     mix_A, mix_A_inv, w2_min, w2_max, mu_applied, ang_acc_applied, work, desired) = core
+     mix_A, mix_A_inv, w2_min, w2_max, mu_applied, ang_acc_applied, work, desired) = borrowed(core)
     # The small vectors below share the core's scratch (``work``: no allocation a sample).
     dob_in, mu, angles_d, vel_d, acc_d = work[0:6], work[6:9], work[9:11], work[11:14], work[14:17]
     z = work[WORK_VECTORS + 3:]  # the filters' (y, x[k+1])
