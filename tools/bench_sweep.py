@@ -8,7 +8,8 @@
 Parts (each printed as it finishes, all in one run so that the figures share the machine's load):
 
 0. kernels: CPU time per call of the loop's three kernels (sensors, plant, core), each called
-   40,000 times in a row from a compiled loop.
+   40,000 times in a row from a compiled loop, on borrowed arrays as ``batch.fly`` calls them
+   (``_jit.borrowed``: no reference counts).
 1. table2: ``mavdob table2 --observers proposed`` (the paper's 40 s at 1 kHz, and the same 40 s
    without the disturbance for the estimates' noise rows) as a user runs it, in a fresh
    interpreter pinned to one core, against a fresh interpreter that only imports what that
@@ -185,6 +186,7 @@ def bench_kernels(reps: int = 5) -> dict:
     (no Python between calls), best of ``reps``; paper scenario, proposed observer."""
     import numba
 
+    from mavdob._jit import borrowed, keep_alive
     from mavdob.config import load_scenario
     from mavdob.control.core import core_step
     from mavdob.studies import batch
@@ -192,29 +194,37 @@ def bench_kernels(reps: int = 5) -> dict:
 
     @numba.njit
     def sensors(n, sim, state, omega, noise):
+        sim, state, omega, noise = borrowed(sim), borrowed(state), borrowed(omega), borrowed(noise)
         dt_s, h_s, substeps, w_lo, w_hi, c, alloc, spin, waves, gains, std, accel_bias, gyro_bias, g = sim[:14]
-        d, values = np.empty(6), np.empty(15)
+        owned = (np.empty(6), np.empty(15))
+        d, values = borrowed(owned)
         for k in range(n):
             sample(state, omega, k * dt_s, c, alloc, spin, waves, gains, noise[k], std, accel_bias, gyro_bias, g, d,
                    values)
-        return values
+        keep_alive(owned)
+        return owned[1]
 
     @numba.njit
     def plant(n, sim, state, omega, noise):
+        sim, state, omega = borrowed(sim), borrowed(state), borrowed(omega)
         dt_s, h_s, substeps, w_lo, w_hi, c, alloc, spin, waves, gains, std, accel_bias, gyro_bias, g = sim[:14]
-        out, held = np.empty(16), np.empty(4)
+        owned = (np.empty(16), np.empty(4))
+        out, held = borrowed(owned)
         for k in range(n):
             advance(state, omega, k * dt_s, h_s, substeps, w_lo, w_hi, c, alloc, spin, waves, gains, held, out)
-        return out
+        keep_alive(owned)
+        return owned[0]
 
     @numba.njit
     def controller(n, values, core):
-        f_hat, tau_hat, euler_d = np.empty(3), np.empty(3), np.empty(3)
-        u_demand, omega_cmd, u_achieved, pos_d = np.empty(4), np.empty(4), np.empty(4), np.empty(3)
+        values, core = borrowed(values), borrowed(core)
+        owned = (np.empty(3), np.empty(3), np.empty(3), np.empty(4), np.empty(4), np.empty(4), np.empty(3))
+        f_hat, tau_hat, euler_d, u_demand, omega_cmd, u_achieved, pos_d = borrowed(owned)
         for k in range(n):
             core_step(values[0:3], values[3:6], values[6:9], values[9:12], values[12:15], core, k == 0,
                       f_hat, tau_hat, euler_d, u_demand, omega_cmd, u_achieved, pos_d)
-        return f_hat
+        keep_alive(owned)
+        return owned[0]
 
     sc = load_scenario("paper")
     v = batch.Vehicle(sc, "proposed", np.random.default_rng(1))
