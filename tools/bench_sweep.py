@@ -166,18 +166,22 @@ def bench_sweep(duration_s: float, samples: int, workers: int) -> dict:
            "vehicle_steps_per_cpu_s": n / cpu,
            "diverged_fraction": float(np.mean(rows["status"] == "diverged"))}
     out["met"] = out["vehicle_steps_per_s"] >= TARGET_VEHICLE_STEPS_S
-    # The compiled loop alone, one core: one sample's vehicles, set-up excluded
+    # The compiled loop alone, one core: one sample's vehicles, set-up excluded; best of 3 flights
+    # (the least disturbed by the machine's other work)
     values, rng = spec.sample(0)
     noise = batch.draw_noise(rng, sc.steps)
     loop = {}
     for obs in spec.observers:
         v = [batch.Vehicle(spec.scenario(values), obs, noise=noise)]
         batch.fly_vehicles(v, noise[None, :10], [0])  # loaded before it is timed
-        v = [batch.Vehicle(spec.scenario(values), obs, noise=noise)]
-        t0 = time.process_time()
-        _, steps, _ = batch.fly_vehicles(v, noise[None], [0])
-        loop[obs] = 1e6 * (time.process_time() - t0) / int(steps[0])
+        loop[obs] = math.inf
+        for _ in range(3):
+            v = [batch.Vehicle(spec.scenario(values), obs, noise=noise)]
+            t0 = time.process_time()
+            _, steps, _ = batch.fly_vehicles(v, noise[None], [0])
+            loop[obs] = min(loop[obs], 1e6 * (time.process_time() - t0) / int(steps[0]))
     out["loop_us_per_step_one_core"] = loop
+    out["loop_us_per_step_mean"] = statistics.mean(loop.values())
     return out
 
 
@@ -367,8 +371,9 @@ def main(argv=None) -> int:
               f"(target {TARGET_VEHICLE_STEPS_S:,}: {'met' if r['met'] else 'NOT met'}); "
               f"{r['vehicle_steps_per_cpu_s']:,.0f} per CPU-second; "
               f"{100 * r['diverged_fraction']:.0f} % of flights diverged")
-        print("   compiled loop alone, one core, CPU us per vehicle-step: "
-              + ", ".join(f"{o} {u:.2f}" for o, u in r["loop_us_per_step_one_core"].items()), flush=True)
+        print("   compiled loop alone, one core, CPU us per vehicle-step (best of 3): "
+              + ", ".join(f"{o} {u:.2f}" for o, u in r["loop_us_per_step_one_core"].items())
+              + f"; mean {r['loop_us_per_step_mean']:.2f}", flush=True)
     if "rotorpy" in parts:
         vehicles = args.sweep_samples * len(OBSERVER_NAMES)
         r = res["rotorpy"] = bench_rotorpy(args.sweep_duration, 1e-3, vehicles)
