@@ -82,8 +82,9 @@ def fly(sim, state, omega_held, core, noise, setpoint, k0, k1, settle_step, acc,
     # count no references (the arguments' owners are held by the caller, the scratch's below).
     sim, core, noise, setpoint, acc = borrowed(sim), borrowed(core), borrowed(noise), borrowed(setpoint), borrowed(acc)
     state, omega_held = borrowed(state), borrowed(omega_held)
-    rec_state, rec_euler_d, rec_dist, rec_est = borrowed(rec_state), borrowed(rec_euler_d), borrowed(rec_dist), borrowed(rec_est)
-    rec_omega, rec_sat, rec_u, rec_pos_d = borrowed(rec_omega), borrowed(rec_sat), borrowed(rec_u), borrowed(rec_pos_d)
+    rec_state, rec_euler_d, rec_dist = borrowed(rec_state), borrowed(rec_euler_d), borrowed(rec_dist)
+    rec_est, rec_omega, rec_sat = borrowed(rec_est), borrowed(rec_omega), borrowed(rec_sat)
+    rec_u, rec_pos_d = borrowed(rec_u), borrowed(rec_pos_d)
     (dt_s, h_s, substeps, w_lo, w_hi, c, alloc, spin, waves, gains, std, accel_bias, gyro_bias, g, delays, link, pend_t,
      pend_k, pend_cmd) = sim
     delayed = delays.shape[0] > 0
@@ -94,7 +95,8 @@ def fly(sim, state, omega_held, core, noise, setpoint, k0, k1, settle_step, acc,
     # (f_hat, tau_hat, euler_d, pos_d: 3 each; u_demand, omega_cmd, u_achieved: 4 each), the errors.
     owned = (np.empty((3, 6)), np.empty(15), np.empty(N_STATE), np.empty((6, N_STATE)), np.empty(3), np.empty(3),
              np.empty(3), np.empty(4), np.empty(4), np.empty(4), np.empty(3), np.empty(6))
-    dist, values, new_state, stages, f_hat, tau_hat, euler_d, u_demand, omega_cmd, u_achieved, pos_d, e = borrowed(owned)
+    (dist, values, new_state, stages, f_hat, tau_hat, euler_d, u_demand, omega_cmd, u_achieved, pos_d,
+     e) = borrowed(owned)
     d, t_end = dist[0], -1.0
     done, code = k1, FLYING
     rad_to_deg = 180.0 / math.pi
