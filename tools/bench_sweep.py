@@ -8,7 +8,8 @@
 Parts (each printed as it finishes, all in one run so that the figures share the machine's load):
 
 0. kernels: CPU time per call of the loop's three kernels (sensors, plant, core), each called
-   40,000 times in a row from a compiled loop.
+   40,000 times in a row from a compiled loop, on borrowed arrays as ``batch.fly`` calls them
+   (``_jit.borrowed``: no reference counts).
 1. table2: ``mavdob table2 --observers proposed`` (the paper's 40 s at 1 kHz, and the same 40 s
    without the disturbance for the estimates' noise rows) as a user runs it, in a fresh
    interpreter pinned to one core, against a fresh interpreter that only imports what that
@@ -211,18 +212,22 @@ def bench_sweep(duration_s: float, samples: int, workers: int) -> dict:
     out["met"] = out["vehicle_steps_per_s"] >= TARGET_VEHICLE_STEPS_S
     out["command"] = bench_sweep_command(duration_s, samples, workers)
     out["command"]["vehicle_steps_per_s"] = n / out["command"]["wall_s"]
-    # The compiled loop alone, one core: one sample's vehicles, set-up excluded
+    # The compiled loop alone, one core: one sample's vehicles, set-up excluded; best of 3 flights
+    # (the least disturbed by the machine's other work)
     values, rng = spec.sample(0)
     noise = batch.draw_noise(rng, sc.steps)
     loop = {}
     for obs in spec.observers:
         v = [batch.Vehicle(spec.scenario(values), obs, noise=noise)]
         batch.fly_vehicles(v, noise[None, :10], [0])  # loaded before it is timed
-        v = [batch.Vehicle(spec.scenario(values), obs, noise=noise)]
-        t0 = time.process_time()
-        _, steps, _ = batch.fly_vehicles(v, noise[None], [0])
-        loop[obs] = 1e6 * (time.process_time() - t0) / int(steps[0])
+        loop[obs] = math.inf
+        for _ in range(3):
+            v = [batch.Vehicle(spec.scenario(values), obs, noise=noise)]
+            t0 = time.process_time()
+            _, steps, _ = batch.fly_vehicles(v, noise[None], [0])
+            loop[obs] = min(loop[obs], 1e6 * (time.process_time() - t0) / int(steps[0]))
     out["loop_us_per_step_one_core"] = loop
+    out["loop_us_per_step_mean"] = statistics.mean(loop.values())
     # A sample's set-up (its noise and its vehicles, sweep.sample_vehicles), one core, CPU
     from mavdob.studies.sweep import sample_vehicles
 
@@ -258,6 +263,7 @@ def bench_kernels(reps: int = 5) -> dict:
     (no Python between calls), best of ``reps``; paper scenario, proposed observer."""
     import numba
 
+    from mavdob._jit import borrowed, keep_alive
     from mavdob.config import load_scenario
     from mavdob.control.core import core_step
     from mavdob.studies import batch
@@ -265,29 +271,37 @@ def bench_kernels(reps: int = 5) -> dict:
 
     @numba.njit
     def sensors(n, sim, state, omega, noise):
+        sim, state, omega, noise = borrowed(sim), borrowed(state), borrowed(omega), borrowed(noise)
         dt_s, h_s, substeps, w_lo, w_hi, c, alloc, spin, waves, gains, std, accel_bias, gyro_bias, g = sim[:14]
-        d, values = np.empty(6), np.empty(15)
+        owned = (np.empty(6), np.empty(15))
+        d, values = borrowed(owned)
         for k in range(n):
             sample(state, omega, k * dt_s, c, alloc, spin, waves, gains, noise[k], std, accel_bias, gyro_bias, g, d,
                    values)
-        return values
+        keep_alive(owned)
+        return owned[1]
 
     @numba.njit
     def plant(n, sim, state, omega, noise):
+        sim, state, omega = borrowed(sim), borrowed(state), borrowed(omega)
         dt_s, h_s, substeps, w_lo, w_hi, c, alloc, spin, waves, gains, std, accel_bias, gyro_bias, g = sim[:14]
-        out, held = np.empty(16), np.empty(4)
+        owned = (np.empty(16), np.empty(4))
+        out, held = borrowed(owned)
         for k in range(n):
             advance(state, omega, k * dt_s, h_s, substeps, w_lo, w_hi, c, alloc, spin, waves, gains, held, out)
-        return out
+        keep_alive(owned)
+        return owned[0]
 
     @numba.njit
     def controller(n, values, core):
-        f_hat, tau_hat, euler_d = np.empty(3), np.empty(3), np.empty(3)
-        u_demand, omega_cmd, u_achieved, pos_d = np.empty(4), np.empty(4), np.empty(4), np.empty(3)
+        values, core = borrowed(values), borrowed(core)
+        owned = (np.empty(3), np.empty(3), np.empty(3), np.empty(4), np.empty(4), np.empty(4), np.empty(3))
+        f_hat, tau_hat, euler_d, u_demand, omega_cmd, u_achieved, pos_d = borrowed(owned)
         for k in range(n):
             core_step(values[0:3], values[3:6], values[6:9], values[9:12], values[12:15], core, k == 0,
                       f_hat, tau_hat, euler_d, u_demand, omega_cmd, u_achieved, pos_d)
-        return f_hat
+        keep_alive(owned)
+        return owned[0]
 
     sc = load_scenario("paper")
     v = batch.Vehicle(sc, "proposed", np.random.default_rng(1))
@@ -437,8 +451,9 @@ def main(argv=None) -> int:
         cm = r["command"]
         print(f"   as a command (mavdob sweep, imports and start included): {cm['wall_s']:.1f} s wall, {cm['cpu_s']:.1f} s "
               f"CPU, {cm['vehicle_steps_per_s']:,.0f} vehicle-steps/s")
-        print("   compiled loop alone, one core, CPU us per vehicle-step: "
-              + ", ".join(f"{o} {u:.2f}" for o, u in r["loop_us_per_step_one_core"].items()))
+        print("   compiled loop alone, one core, CPU us per vehicle-step (best of 3): "
+              + ", ".join(f"{o} {u:.2f}" for o, u in r["loop_us_per_step_one_core"].items())
+              + f"; mean {r['loop_us_per_step_mean']:.2f}")
         print(f"   a sample's set-up (noise and {r['observers']} vehicles), one core: {r['setup_ms_per_sample']:.1f} ms CPU",
               flush=True)
     if "rotorpy" in parts:
