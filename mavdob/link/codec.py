@@ -54,6 +54,7 @@ from mavdob.frames import (
     quaternion_from_euler,
     rotation_zyx,
 )
+from mavdob.link.geodetic import DEFAULT_HOME, EARTH_RADIUS_M, GeoPoint, geodetic_to_ned, ned_to_geodetic  # noqa: F401
 from mavdob.params import VehicleParams
 from mavdob.signals import Measurement
 
@@ -62,7 +63,6 @@ DIALECT = mavlink2
 DIALECT_NAME = "common"
 
 STANDARD_GRAVITY_M_S2 = 9.80665  # the "G" of MAVLink's mG
-EARTH_RADIUS_M = 6371000.0  # PX4 CONSTANTS_RADIUS_OF_EARTH
 
 MAV_MODE_FLAG_SAFETY_ARMED = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED  # 128
 MAV_MODE_FLAG_HIL_ENABLED = mavlink2.MAV_MODE_FLAG_HIL_ENABLED  # 32
@@ -91,37 +91,6 @@ _INT16 = (-32768, 32767)
 _UINT16_MAX = 65535
 
 
-# --------------------------------------------------------------------------------------------
-# Geodetic position about a home point
-
-
-@dataclass(frozen=True)
-class GeoPoint:
-    """A WGS84 point: latitude and longitude in degrees, altitude in metres above mean sea level."""
-
-    lat_deg: float
-    lon_deg: float
-    alt_m: float
-
-
-# PX4 SITL's default home (PX4_HOME_LAT/LON/ALT): Zurich, 488 m.  The simulator's NWU origin is
-# here, so a controller using the same home reads positions in the scenario's own coordinates.
-DEFAULT_HOME = GeoPoint(47.397742, 8.545594, 488.0)
-
-
-def ned_to_geodetic(pos_ned_m, home: GeoPoint) -> tuple[float, float, float]:
-    """NED position (m) relative to ``home`` -> (lat deg, lon deg, alt m MSL), flat earth."""
-    n, e, d = (float(c) for c in pos_ned_m)
-    lat = home.lat_deg + math.degrees(n / EARTH_RADIUS_M)
-    lon = home.lon_deg + math.degrees(e / (EARTH_RADIUS_M * math.cos(math.radians(home.lat_deg))))
-    return lat, lon, home.alt_m - d
-
-
-def geodetic_to_ned(lat_deg: float, lon_deg: float, alt_m: float, home: GeoPoint) -> np.ndarray:
-    """Inverse of ``ned_to_geodetic``: (lat deg, lon deg, alt m MSL) -> NED position (m) from ``home``."""
-    n = math.radians(lat_deg - home.lat_deg) * EARTH_RADIUS_M
-    e = math.radians(lon_deg - home.lon_deg) * EARTH_RADIUS_M * math.cos(math.radians(home.lat_deg))
-    return np.array([n, e, home.alt_m - alt_m])
 
 
 def _clip_int(value: float, lo: int, hi: int) -> int:

@@ -70,7 +70,6 @@ It also uses the state pymavlink leaves behind to tell a replayed or stale times
 
 from __future__ import annotations
 
-import dataclasses
 import sys
 import time
 from dataclasses import dataclass, field
@@ -79,7 +78,7 @@ from typing import Any, Callable
 from mavdob.link import codec, signing
 from mavdob.link.identity import DEFAULT_CONTROLLER_ALLOW, DEFAULT_SIMULATOR_ALLOW, AllowList  # noqa: F401
 from mavdob.link.limits import VALIDATORS
-from mavdob.link.status import StatusTicker  # noqa: F401  (part of this module's interface)
+from mavdob.link.status import StatusTicker, guard_status_text, guard_summary  # noqa: F401  (StatusTicker: part of this module's interface)
 from mavdob.link.reasons import *  # noqa: F401,F403  (the reason names are part of this module's interface)
 from mavdob.link.reasons import (
     BAD_CRC, BAD_FRAMING, BAD_SIGNATURE, DROP_REASONS, GARBAGE, GUARD_ERROR, MAVLINK1, MULTIPLE_FRAMES, NOTES,
@@ -438,57 +437,14 @@ class InboundGuard:
         """Seconds since the last accepted message (None: never heard)."""
         return None if self.peer.last_seen_s is None else now_s - self.peer.last_seen_s
 
-    # -- reports -----------------------------------------------------------------------------------
+    # -- reports (mavdob/link/status.py) -----------------------------------------------------------
     def status_text(self) -> str:
         """One line: accepted, drops by reason (non-zero ones), their cost, the peer's state."""
-        c, p = self.counters, self.peer
-        drops = ", ".join(f"{r} {n}" for r, n in c.dropped.items() if n)
-        notes = ", ".join(f"{r} {n}" for r, n in c.notes.items() if n)
-        who = "" if p.ids is None else f" {p.ids[0]}:{p.ids[1]}"
-        text = f"link: {c.accepted} accepted, {c.dropped_total} dropped" + (f" ({drops})" if drops else "")
-        if c.dropped_bytes:
-            text += f", {c.dropped_bytes / 1e6:.1f} MB in {c.drop_time_s * 1e3:.0f} ms"
-        if notes:
-            text += f"; {notes}"
-        return text + f"; peer{who} {p.state}"
-
-    def _peer_summary(self) -> dict:
-        p = self.peer
-        out = {k: v for k, v in dataclasses.asdict(p).items() if k not in ("first_seen_s", "last_seen_s", "last_heartbeat_s")}
-        # the guard's clock is the caller's (monotonic): only differences of it mean anything outside
-        out["heard_for_s"] = None if p.first_seen_s is None else p.last_seen_s - p.first_seen_s
-        return out
+        return guard_status_text(self)
 
     def summary(self) -> dict:
         """JSON-ready: the "link" key of the processes' --json."""
-        c = self.counters
-        s = self.parser.signing
-        return {
-            "profile": self.profile.name,
-            "allow": str(self.allow),
-            "datagrams": c.datagrams,
-            "bytes": c.bytes,
-            "accepted": c.accepted,
-            "dropped_total": c.dropped_total,
-            "dropped": dict(c.dropped),
-            "notes": dict(c.notes),
-            "drop_cost": {
-                "decoded": c.decoded,
-                "unread_drops": c.unread_drops,
-                "dropped_bytes": c.dropped_bytes,
-                "drop_time_s": c.drop_time_s,
-                "us_per_dropped_datagram": (1e6 * c.drop_time_s / max(1, c.unread_drops + c.decoded - c.accepted)
-                                            if c.dropped_bytes else 0.0),
-            },
-            "peer": self._peer_summary(),
-            "signing": {
-                "enabled": self.signing_enabled,
-                # pymavlink's own counters (MAVLinkSigning)
-                "good_signatures": s.goodsig_count,
-                "bad_signatures": s.badsig_count,
-                "rejected": s.reject_count,
-            },
-        }
+        return guard_summary(self)
 
 
 _NOT_SIGNED_FLAG = ~D.MAVLINK_IFLAG_SIGNED  # incompat flags other than signed: pymavlink's parser refuses them
