@@ -176,6 +176,7 @@ def bench_table2(reps: int) -> dict:
         out[f"numba_started_{clock}_s"] = statistics.median(y[i] for y in n)
         out[f"beyond_numba_start_{clock}_s"] = statistics.median(x[i] - y[i] for x, y in zip(a, n))
     out["met"] = out["beyond_imports_cpu_s"] <= TARGET_TABLE2_S
+    out["met_beyond_numba_start"] = out["beyond_numba_start_cpu_s"] <= TARGET_TABLE2_S
     return out
 
 
@@ -435,7 +436,8 @@ def main(argv=None) -> int:
               f"{'met' if r['met'] else 'NOT met'}; against IMPORTS_OF_TABLE2 alone "
               f"({r['listed_imports_cpu_s']:.2f} s) {r['beyond_listed_imports_cpu_s']:.3f} s; against the same imports "
               f"and numba's own start-up (tools/numba_probe.py, {r['numba_started_cpu_s']:.2f} s) "
-              f"{r['beyond_numba_start_cpu_s']:.3f} s")
+              f"{r['beyond_numba_start_cpu_s']:.3f} s: target {'met' if r['met_beyond_numba_start'] else 'NOT met'} "
+              f"counting numba's start-up with the imports")
         print("   inside: " + ", ".join(f"{k} {v:.3f}" for k, v in r["inside"].items()), flush=True)
     if "kernels" in parts:
         r = res["kernels"] = bench_kernels()
