@@ -306,3 +306,30 @@ def test_flip_is_the_only_frame_change():
     """Sanity: the codec's vector convention is frames.flip_yz, an involution."""
     v = np.array([1.0, 2.0, 3.0])
     np.testing.assert_array_equal(flip_yz(flip_yz(v)), v)
+
+
+def test_the_simulators_refilled_messages_pack_the_bytes_of_the_encoders():
+    """The simulator's run builds ATTITUDE, LOCAL_POSITION_NED and HIL_SENSOR from one compiled
+    frame change (``wire_values``) and fills the same objects every sample (``*_of``); the tests
+    above check the frame conventions of ``encode_*``.  The two must give the same bytes on the
+    wire, also when an object is filled again with another sample's values (yaw at +-pi
+    included, where the wrap decides the sign)."""
+    rng = np.random.default_rng(11)
+    tx_a, tx_b = (common.MAVLink(None, srcSystem=1, srcComponent=200) for _ in range(2))
+    kept = [None, None, None]
+    for k in range(200):
+        m = _random_measurement(rng)
+        if k % 50 == 0:
+            m = dataclasses.replace(m, euler_rad=np.array([0.1, -0.2, math.pi if k % 100 else -math.pi]))
+        extras = codec.SensorExtras(mag_frd_gauss=rng.normal(0.0, 0.3, 3), abs_pressure_hpa=float(rng.uniform(900, 1013)),
+                                    diff_pressure_hpa=float(rng.uniform(0, 1)), pressure_alt_m=float(rng.uniform(0, 900)),
+                                    temperature_c=float(rng.uniform(-10, 30)), fields_updated=codec.HIL_SENSOR_ALL)
+        t = 1 + 1000 * k
+        wire = codec.wire_values(m)
+        extra_list = [*extras.mag_frd_gauss.tolist(), extras.abs_pressure_hpa, extras.diff_pressure_hpa,
+                      extras.pressure_alt_m, extras.temperature_c]
+        kept = [codec.attitude_of(t, wire, kept[0]), codec.local_position_ned_of(t, wire, kept[1]),
+                codec.hil_sensor_of(t, wire, extra_list, extras.fields_updated, kept[2])]
+        encoded = [codec.encode_attitude(t, m), codec.encode_local_position_ned(t, m), codec.encode_hil_sensor(t, m, extras)]
+        for filled, built in zip(kept, encoded):
+            assert filled.pack(tx_a) == built.pack(tx_b), (k, built.get_type())
