@@ -91,50 +91,32 @@ def worker(tree: Path, steps: int, signed: bool, tlog: bool, workdir: Path) -> d
     sock.sendto = stamped_sendto
     # pymavlink's share of the path, timed where it runs: the guard parser's decode (CRC, signature)
     # and the answer's pack (CRC, signature), summed per step until the sendto
-    in_pm = [0]
-    decode = guard.parser.decode
+    in_pm, in_sys = [0], [0]
 
-    def timed_decode(*a, **k):
-        t = clock()
-        try:
-            return decode(*a, **k)
-        finally:
-            if stamp[0] == 0:
-                in_pm[0] += clock() - t
-
-    guard.parser.decode = timed_decode
-    reply_cls = codec.DIALECT.MAVLink_hil_actuator_controls_message
-    pack = reply_cls.pack
-
-    def timed_pack(self, *a, **k):
-        t = clock()
-        try:
-            return pack(self, *a, **k)
-        finally:
-            if stamp[0] == 0:
-                in_pm[0] += clock() - t
-
-    reply_cls.pack = timed_pack
-    pm_path = np.zeros(steps, dtype=np.int64)
-    # the socket calls on the path (the Receiver's select and recvfrom_into), timed the same way
-    import types
-
-    import mavdob.link.connection as connection
-    in_sys = [0]
-    real_select = connection.select
-
-    def timed(fn):
+    def timed(fn, total):
+        """fn, its time added to total[0] while the step's sendto has not been stamped yet."""
         def call(*a, **k):
             t = clock()
             try:
                 return fn(*a, **k)
             finally:
                 if stamp[0] == 0:
-                    in_sys[0] += clock() - t
+                    total[0] += clock() - t
         return call
 
-    connection.select = types.SimpleNamespace(select=timed(real_select.select))
-    sock.recvfrom_into = timed(sock.recvfrom_into)
+    decode = guard.parser.decode
+    guard.parser.decode = timed(decode, in_pm)
+    reply_cls = codec.DIALECT.MAVLink_hil_actuator_controls_message
+    pack = reply_cls.pack
+    reply_cls.pack = timed(pack, in_pm)  # a plain function: self comes in *a
+    pm_path = np.zeros(steps, dtype=np.int64)
+    # the socket calls on the path (the Receiver's select and recvfrom_into), timed the same way
+    import types
+
+    import mavdob.link.connection as connection
+    real_select = connection.select
+    connection.select = types.SimpleNamespace(select=timed(real_select.select, in_sys))
+    sock.recvfrom_into = timed(sock.recvfrom_into, in_sys)
     sys_path = np.zeros(steps, dtype=np.int64)
     path = np.zeros(steps, dtype=np.int64)
     after = np.zeros(steps, dtype=np.int64)
